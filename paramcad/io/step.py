@@ -1,0 +1,191 @@
+"""STEP AP242 through XCAF, with the part's parameters as named data.
+
+build123d's own exporter writes AP214 (its header step resets the schema), so
+we write through an XDE document: ``TDataStd_Name`` for the product name and
+``TDataStd_NamedData`` for metadata, written as STEP general properties
+(metadata mode) and read back by ``STEPCAFControl_Reader`` in meta mode.
+The schema must be set to AP242DIS *after* the writer is created; set before,
+it is silently reset to AP214IS (../shared/notes/dependencies.md).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+from paramcad.errors import FileFormatError, GeometryError
+from paramcad.io.atomic import atomic_path
+
+__all__ = ["StepPart", "write_step", "read_step", "step_schema"]
+
+AP242_HEADER = "AP242_MANAGED_MODEL_BASED_3D_ENGINEERING_MIM_LF"
+KEYS_KEY = "paramcad:keys"  # JSON list of the metadata keys, so they can be enumerated on read
+
+
+@dataclass(frozen=True)
+class StepPart:
+    """What ``read_step`` returns: the shape, its name and its metadata."""
+
+    shape: Any  # OCP TopoDS_Shape
+    name: str
+    metadata: dict[str, Any]
+
+
+def _quiet_occ() -> None:
+    """Keep OCCT's info messages ("Step File Name ... Write Done") off stdout."""
+    from OCP.Message import Message, Message_Gravity
+
+    printers = Message.DefaultMessenger_s().Printers()
+    for i in range(1, printers.Length() + 1):
+        printers.Value(i).SetTraceLevel(Message_Gravity.Message_Fail)
+
+
+def _to_shape(solid: Any) -> Any:
+    return getattr(solid, "wrapped", solid)
+
+
+def _new_document() -> Any:
+    from OCP.TCollection import TCollection_ExtendedString
+    from OCP.TDocStd import TDocStd_Document
+    from OCP.XCAFApp import XCAFApp_Application
+
+    app = XCAFApp_Application.GetApplication_s()
+    doc = TDocStd_Document(TCollection_ExtendedString("XmlXCAF"))
+    app.InitDocument(doc)
+    return doc
+
+
+def write_step(solid: Any, path: str | Path, name: str = "part", metadata: Mapping[str, Any] | None = None) -> Path:
+    """Write ``solid`` as STEP AP242 with ``metadata`` stored as named data.
+
+    Numbers are stored as reals, integers as integers, booleans as 0/1
+    integers with a ``bool:`` marker, everything else as JSON strings, so
+    ``read_step`` returns the same values. The write is atomic.
+    """
+    from OCP.IFSelect import IFSelect_RetDone
+    from OCP.Interface import Interface_Static
+    from OCP.STEPCAFControl import STEPCAFControl_Writer
+    from OCP.STEPControl import STEPControl_AsIs
+    from OCP.TCollection import TCollection_AsciiString, TCollection_ExtendedString
+    from OCP.TDataStd import TDataStd_Name, TDataStd_NamedData
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool
+
+    _quiet_occ()
+    shape = _to_shape(solid)
+    if shape is None or shape.IsNull():
+        raise GeometryError("write_step: the shape is empty")
+    doc = _new_document()
+    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    label = tool.AddShape(shape, False)
+    TDataStd_Name.Set_s(label, TCollection_ExtendedString(name))
+    data = TDataStd_NamedData.Set_s(label)
+    metadata = dict(metadata or {})
+    data.SetString(TCollection_ExtendedString(KEYS_KEY), TCollection_ExtendedString(json.dumps(list(metadata))))
+    for key, value in metadata.items():
+        k = TCollection_ExtendedString(str(key))
+        if isinstance(value, bool):
+            data.SetString(k, TCollection_ExtendedString("bool:" + ("1" if value else "0")))
+        elif isinstance(value, int):
+            data.SetInteger(k, int(value))
+        elif isinstance(value, float) and math.isfinite(value):
+            data.SetReal(k, float(value))
+        else:
+            data.SetString(k, TCollection_ExtendedString("json:" + json.dumps(value, sort_keys=True)))
+    writer = STEPCAFControl_Writer()
+    writer.SetNameMode(True)
+    writer.SetMetadataMode(True)
+    Interface_Static.SetCVal_s("write.step.schema", "AP242DIS")
+    Interface_Static.SetCVal_s("write.step.product.name", name)
+    if not writer.Transfer(doc, STEPControl_AsIs):
+        raise GeometryError(f"write_step: STEP transfer of {name!r} failed")
+    target = Path(path)
+    with atomic_path(target, suffix=".step") as tmp:
+        if writer.Write(str(tmp)) != IFSelect_RetDone:
+            raise OSError(f"write_step: could not write {target}")
+        head = tmp.read_text(errors="replace")[:4000]
+        if AP242_HEADER not in head:
+            raise GeometryError(f"write_step: header of {target} does not name AP242")
+    return target
+
+
+def step_schema(path: str | Path) -> str:
+    """The FILE_SCHEMA named in a STEP file's header."""
+    text = Path(path).read_text(errors="replace")[:8000]
+    start = text.find("FILE_SCHEMA")
+    if start < 0:
+        raise FileFormatError(f"{path}: no FILE_SCHEMA in the header")
+    return text[start: text.find(";", start)].split("'")[1].split()[0]
+
+
+def read_step(path: str | Path) -> StepPart:
+    """Read a STEP file written by ``write_step`` (or any STEP with one solid)."""
+    from OCP.IFSelect import IFSelect_RetDone
+    from OCP.TDataStd import TDataStd_Name, TDataStd_NamedData
+    from OCP.collections import Sequence_TDF_Label as TDF_LabelSequence
+    from OCP.STEPCAFControl import STEPCAFControl_Reader
+    from OCP.TopAbs import TopAbs_SOLID
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool
+
+    p = Path(path)
+    if not p.is_file() or p.stat().st_size == 0:
+        raise FileFormatError(f"{p}: missing or empty STEP file")
+    head = p.read_bytes()[:64]
+    if not head.lstrip().startswith(b"ISO-10303-21"):
+        raise FileFormatError(f"{p}: not a STEP file (no ISO-10303-21 header)")
+    _quiet_occ()
+    reader = STEPCAFControl_Reader()
+    reader.SetNameMode(True)
+    reader.SetMetaMode(True)
+    if reader.ReadFile(str(p)) != IFSelect_RetDone:
+        raise FileFormatError(f"{p}: the STEP reader could not parse the file")
+    doc = _new_document()
+    if not reader.Transfer(doc):
+        raise FileFormatError(f"{p}: the STEP reader could not transfer the file")
+    tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
+    labels = TDF_LabelSequence()
+    tool.GetFreeShapes(labels)
+    if labels.Length() == 0:
+        raise FileFormatError(f"{p}: the STEP file holds no shape")
+    label = labels.Value(1)
+    shape = tool.GetShape_s(label)
+    exp = TopExp_Explorer(shape, TopAbs_SOLID)
+    if not exp.More():
+        raise FileFormatError(f"{p}: the STEP file holds no solid")
+    name = ""
+    name_attr = TDataStd_Name()
+    if label.FindAttribute(TDataStd_Name.GetID_s(), name_attr):
+        name = name_attr.Get().ToExtString()
+    meta: dict[str, Any] = {}
+    data = TDataStd_NamedData()
+    if label.FindAttribute(TDataStd_NamedData.GetID_s(), data):
+        meta.update(_named_data(data))
+    return StepPart(shape=shape, name=name, metadata=meta)
+
+
+def _named_data(data: Any) -> dict[str, Any]:
+    """Decode the named data written by ``write_step`` (keys listed under KEYS_KEY)."""
+    from OCP.TCollection import TCollection_ExtendedString as E
+
+    if not data.HasString(E(KEYS_KEY)):
+        return {}
+    keys = json.loads(data.GetString(E(KEYS_KEY)).ToExtString())
+    out: dict[str, Any] = {}
+    for key in keys:
+        k = E(key)
+        if data.HasReal(k):
+            out[key] = float(data.GetReal(k))
+        elif data.HasInteger(k):
+            out[key] = int(data.GetInteger(k))
+        elif data.HasString(k):
+            text = data.GetString(k).ToExtString()
+            if text.startswith("bool:"):
+                out[key] = text == "bool:1"
+            elif text.startswith("json:"):
+                out[key] = json.loads(text[5:])
+            else:
+                out[key] = text
+    return out
