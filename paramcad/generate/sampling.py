@@ -1,0 +1,365 @@
+"""Conditional DDIM sampling with classifier-free guidance and the Formula 10 correction.
+
+Paper section II.A.2 (DDIM, 200 steps, sigma_t = 0) and II.C.2 (Formulas 8
+and 10). One reverse step, t -> t_prev:
+
+1. eps = eps_u + w (eps_c - eps_u)   (classifier-free guidance; w = 1 skips eps_u)
+2. x0_hat = (x_t - sqrt(1 - ab_t) eps) / sqrt(ab_t)          (DDIM eq. 12)
+   x_{t-1} = sqrt(ab_prev) x0_hat + sqrt(1 - ab_prev) eps
+3. Formula 10: x'_{t-1} = x_{t-1} - eta_c grad_{x_{t-1}} L_cons(x0_hat(x_{t-1})),
+   L_cons = sum over the GIVEN parameters k of ((g_k(x0_hat) - c_k) s_k)^2
+   (Formula 8, s = NORMALISATION, g = the differentiable measurement, in mm).
+
+The gradient of step 3 needs d x0_hat / d x_{t-1}. Two ways are offered
+(``correction_grad``):
+
+* ``"x0"`` (default, no extra network call): grad_{x_{t-1}} L =
+  sqrt(ab_prev) grad_{x0} L at the x0_hat of step 2, i.e. the Jacobian is
+  taken as sqrt(ab_prev) I. That is the exact posterior-mean Jacobian for
+  data ~ N(mu, I) and tends to the exact one (I) as t -> 0; it never
+  amplifies the correction at high noise the way treating eps as frozen
+  (Jacobian 1 / sqrt(ab_prev)) would. Each step thus moves x_{t-1} by
+  eta_c * sqrt(ab_prev) * grad_{x0} L.
+* ``"model"``: autograd through the denoiser, x0_hat(x_{t-1}) =
+  predict_x0(eps_theta(x_{t-1}, t_prev), t_prev, x_{t-1}); about 3x the cost.
+
+Non-finite gradients (a measurement undefined on a very noisy estimate) are
+set to zero for that step rather than poisoning the sample.
+
+Coordinates: the model works in model space, x_model = x_mm / coord_scale_mm
+(``model.config.coord_scale_mm``, one global scale saved in the checkpoint);
+``g`` is applied to x0_hat * coord_scale_mm, and samples are returned in mm.
+With the paper's eta_c = 1e-3 and this normalisation the correction is small
+(a length 50 mm off gives dL/dlength = 4e-4 per mm, so the extreme points
+move at most ~4e-3 mm a step); pass a
+larger ``eta_correction`` to strengthen it and ``correction=False`` to
+measure its effect (``SampleOutput.l_cons``, ``l_cons_trace``). Too large a
+step overshoots and diverges (plain gradient descent on a quadratic); on the
+toy test, eta = 0.1 converged and eta = 10 diverged.
+
+Cost: ``measure_cloud`` takes ~0.2 s forward + 0.03 s backward at 2,048
+points on one thread, ~20x the network; ``correction_steps=k`` corrects only
+the last k steps, where x0_hat is sharp enough for the measurement to mean
+something.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+
+from paramcad.errors import ParamCadError
+from paramcad.generate.conditioning import Condition
+from paramcad.generate.schedulers import DDIMScheduler
+from paramcad.spec.params import normalisation_vector
+
+__all__ = [
+    "SamplingError",
+    "SampleOutput",
+    "MeasureFn",
+    "sample",
+    "ddim_invert",
+    "guided_eps",
+    "consistency_loss",
+    "default_measure_fn",
+    "CORRECTION_GRADS",
+    "EpsModel",
+]
+
+MeasureFn = Callable[[torch.Tensor], torch.Tensor]
+"""(B, N, 3) points in mm -> (B, 6) parameters in PARAMETER_NAMES order, raw units, differentiable."""
+
+CORRECTION_GRADS: tuple[str, ...] = ("x0", "model")
+
+
+class SamplingError(ParamCadError, ValueError):
+    """Bad sampling arguments, or a measurement that is unavailable or malformed."""
+
+
+@dataclass
+class SampleOutput:
+    """points_mm : (B, N, 3) float32, mm.
+    l_cons : (B,) Formula 8 on the returned points (given parameters only), or
+        None when no parameter is given or no measurement is available.
+    l_cons_trace : (k, B) L_cons of the estimate x0_hat at reverse steps, before
+        that step's correction: every step with ``return_trace``, else the k
+        corrected steps; None when nothing was measured.
+    """
+
+    points_mm: torch.Tensor
+    l_cons: torch.Tensor | None = None
+    l_cons_trace: torch.Tensor | None = None
+
+
+def default_measure_fn() -> MeasureFn:
+    """``paramcad.measure.cloud.measure_cloud``, imported on first use."""
+    try:
+        from paramcad.measure.cloud import measure_cloud  # type: ignore[import-not-found]
+    except ImportError as e:
+        raise SamplingError(
+            "the differentiable measurement paramcad.measure.cloud.measure_cloud is not available "
+            f"({e}); pass measure_fn=... or correction=False"
+        ) from e
+    return measure_cloud
+
+
+def consistency_loss(points_mm: torch.Tensor, cond: Condition, measure_fn: MeasureFn) -> torch.Tensor:
+    """Formula 8 per sample: sum_k mask_k ((g_k(X) - c_k) * s_k)^2 -> (B,).
+
+    points_mm : (B, N, 3) mm; ``cond.params`` already holds c_k * s_k.
+    Terms where the measurement is non-finite are left out.
+    """
+    g = measure_fn(points_mm)
+    B = points_mm.shape[0]
+    if not isinstance(g, torch.Tensor) or g.shape != (B, 6):
+        shape = tuple(g.shape) if isinstance(g, torch.Tensor) else type(g).__name__
+        raise SamplingError(f"measure_fn must return a (B, 6) = ({B}, 6) tensor, got {shape}")
+    s = torch.as_tensor(normalisation_vector(), dtype=g.dtype, device=g.device)
+    diff = g * s - cond.params.to(g.dtype)
+    keep = cond.param_mask & torch.isfinite(diff)
+    diff = torch.where(keep, diff, torch.zeros_like(diff))
+    return (diff**2).sum(dim=-1)
+
+
+def guided_eps(
+    model: "EpsModel", x: torch.Tensor, t: int, cond: Condition | None, guidance_scale: float
+) -> torch.Tensor:
+    """eps_u + w (eps_c - eps_u) (Ho & Salimans 2022); one batched call; w = 1 gives eps_c."""
+    if cond is None or guidance_scale == 1.0:
+        return model(x, t, cond)
+    both = model(torch.cat([x, x], dim=0), t, Condition.cat([cond, cond.null_like()]))
+    eps_c, eps_u = both.chunk(2, dim=0)
+    return eps_u + guidance_scale * (eps_c - eps_u)
+
+
+EpsModel = Callable[..., torch.Tensor]
+"""eps_theta(x_t (B, N, 3), t: int, cond: Condition | None) -> (B, N, 3); a ``Denoiser`` or any callable."""
+
+
+def _check_common(model: EpsModel, scheduler: DDIMScheduler, cond: Condition | None, guidance_scale: float) -> None:
+    if not callable(model):
+        raise SamplingError(f"model must be a Denoiser or a callable eps model, got {type(model).__name__}")
+    if not isinstance(scheduler, DDIMScheduler):
+        raise SamplingError(f"scheduler must be a DDIMScheduler, got {type(scheduler).__name__}")
+    cfg = getattr(model, "config", None)
+    T = getattr(cfg, "num_train_timesteps", None)
+    if T is not None and scheduler.num_train_timesteps != T:
+        raise SamplingError(f"scheduler has {scheduler.num_train_timesteps} train timesteps, the model {T}")
+    if cond is not None and not isinstance(cond, Condition):
+        raise SamplingError(f"cond must be a Condition or None, got {type(cond).__name__}")
+    if isinstance(guidance_scale, bool) or not isinstance(guidance_scale, (int, float)) or guidance_scale < 0:
+        raise SamplingError(f"guidance_scale must be a number >= 0, got {guidance_scale!r}")
+
+
+def _device(model: EpsModel) -> torch.device:
+    if isinstance(model, torch.nn.Module):
+        for p in model.parameters():
+            return p.device
+    return torch.device("cpu")
+
+
+def _coord_scale(model: EpsModel, coord_scale_mm: float | None) -> float:
+    if coord_scale_mm is None:
+        coord_scale_mm = getattr(getattr(model, "config", None), "coord_scale_mm", None)
+    if coord_scale_mm is None:
+        raise SamplingError("coord_scale_mm is needed for a model without config.coord_scale_mm")
+    if isinstance(coord_scale_mm, bool) or not isinstance(coord_scale_mm, (int, float)) or not coord_scale_mm > 0:
+        raise SamplingError(f"coord_scale_mm must be a positive number, got {coord_scale_mm!r}")
+    return float(coord_scale_mm)
+
+
+class _EvalMode:
+    """Put an nn.Module in eval mode for the block; restore its mode after."""
+
+    def __init__(self, model: EpsModel) -> None:
+        self.model = model if isinstance(model, torch.nn.Module) else None
+        self.was_training = False
+
+    def __enter__(self) -> None:
+        if self.model is not None:
+            self.was_training = self.model.training
+            self.model.eval()
+
+    def __exit__(self, *exc: object) -> None:
+        if self.model is not None:
+            self.model.train(self.was_training)
+
+
+def sample(
+    model: EpsModel,
+    scheduler: DDIMScheduler,
+    cond: Condition | None = None,
+    n_points: int = 2048,
+    steps: int = 200,
+    guidance_scale: float = 1.0,
+    eta_correction: float = 1e-3,
+    correction: bool = True,
+    generator: torch.Generator | None = None,
+    measure_fn: MeasureFn | None = None,
+    correction_grad: str = "x0",
+    batch_size: int | None = None,
+    x_T: torch.Tensor | None = None,
+    eta: float = 0.0,
+    return_trace: bool = False,
+    coord_scale_mm: float | None = None,
+    correction_steps: int | None = None,
+    num_threads: int | None = None,
+) -> SampleOutput:
+    """Generate point clouds for ``cond`` (B requests) by DDIM with guidance and Formula 10.
+
+    n_points : points per cloud (the paper's N = 2048).
+    steps : DDIM steps (paper: 200). eta : DDIM's own noise (paper: 0).
+    guidance_scale : classifier-free guidance weight w; 1 = plain conditional
+        (one network call a step), > 1 doubles the cost.
+    eta_correction : Formula 10's step size (paper: 1e-3), in model units.
+    correction : apply Formula 10 (needs a given parameter; skipped otherwise).
+    measure_fn : g(.), (B, N, 3) mm -> (B, 6); default ``measure_cloud``.
+    correction_grad : "x0" or "model" (see the module docstring).
+    batch_size : number of clouds when ``cond`` is None (default 1).
+    x_T : optional (B, N, 3) start noise in model space (e.g. from ``ddim_invert``).
+    coord_scale_mm : mm per model unit; default ``model.config.coord_scale_mm``.
+    return_trace : also record L_cons(x0_hat) at every step without correcting.
+    correction_steps : apply Formula 10 only at the last k reverse steps (None:
+        every step, the paper). ``measure_cloud`` costs ~0.2 s forward + 0.03 s
+        backward at 2,048 points on one thread, so every-step correction costs
+        ~46 s for 200 steps against ~2.5 s for the network.
+    num_threads : torch CPU threads for this call (restored after); None keeps
+        the current setting (on a loaded 2-core machine 1 was often faster than 2).
+    ``l_cons`` of the result is computed when a measurement was used (correction
+    or trace) or ``measure_fn`` was given.
+    """
+    if num_threads is not None:
+        if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
+            raise SamplingError(f"num_threads must be None or a positive int, got {num_threads!r}")
+        before = torch.get_num_threads()
+        torch.set_num_threads(num_threads)
+        try:
+            return sample(model, scheduler, cond, n_points, steps, guidance_scale, eta_correction, correction,
+                          generator, measure_fn, correction_grad, batch_size, x_T, eta, return_trace,
+                          coord_scale_mm, correction_steps, None)
+        finally:
+            torch.set_num_threads(before)
+    _check_common(model, scheduler, cond, guidance_scale)
+    if correction_grad not in CORRECTION_GRADS:
+        raise SamplingError(f"correction_grad must be one of {CORRECTION_GRADS}, got {correction_grad!r}")
+    if isinstance(eta_correction, bool) or not isinstance(eta_correction, (int, float)) or eta_correction < 0:
+        raise SamplingError(f"eta_correction must be a number >= 0, got {eta_correction!r}")
+    B = cond.batch_size if cond is not None else (1 if batch_size is None else batch_size)
+    if cond is not None and batch_size is not None and batch_size != B:
+        raise SamplingError(f"batch_size {batch_size} does not match the condition batch {B}")
+    if isinstance(n_points, bool) or not isinstance(n_points, int) or n_points < 1:
+        raise SamplingError(f"n_points must be a positive int, got {n_points!r}")
+    if correction_steps is not None and (isinstance(correction_steps, bool) or not isinstance(correction_steps, int)
+                                         or correction_steps < 0):
+        raise SamplingError(f"correction_steps must be None or an int >= 0, got {correction_steps!r}")
+    device = _device(model)
+    scale = _coord_scale(model, coord_scale_mm)
+    if x_T is None:
+        x = torch.randn(B, n_points, 3, generator=generator).to(device)
+    else:
+        if x_T.shape != (B, n_points, 3):
+            raise SamplingError(f"x_T must have shape ({B}, {n_points}, 3), got {tuple(x_T.shape)}")
+        x = x_T.to(device=device, dtype=torch.float32).clone()
+    if cond is not None:
+        cond = cond.to(device)
+
+    has_params = cond is not None and bool(cond.param_mask.any())
+    do_correct = correction and has_params and eta_correction > 0
+    mfn: MeasureFn | None = measure_fn
+    if mfn is None and has_params and (do_correct or return_trace):
+        mfn = default_measure_fn()
+    want_trace = has_params and mfn is not None and (do_correct or return_trace)
+
+    scheduler.set_timesteps(steps)
+    n_steps = len(scheduler.timesteps)
+    first_corrected = 0 if correction_steps is None else max(n_steps - correction_steps, 0)
+    trace: list[torch.Tensor] = []
+    with _EvalMode(model):
+        for i, t in enumerate(int(v) for v in scheduler.timesteps):
+            t_prev = scheduler.prev_timestep(t)
+            # 1. Guided noise estimate.
+            with torch.no_grad():
+                eps = guided_eps(model, x, t, cond, guidance_scale)
+                # 2. DDIM step (eq. 12, eta = 0 by default).
+                x0_hat = scheduler.predict_x0(eps, t, x)
+                x_prev = scheduler.step(eps, t, x, eta=eta, generator=generator)
+            if not want_trace:
+                x = x_prev
+                continue
+            assert cond is not None and mfn is not None
+            # 3. Formula 10.
+            if not do_correct or i < first_corrected:
+                if return_trace:
+                    with torch.no_grad():
+                        trace.append(consistency_loss(x0_hat * scale, cond, mfn).detach())
+                x = x_prev
+                continue
+            if correction_grad == "x0":
+                x0 = x0_hat.detach().requires_grad_(True)
+                loss = consistency_loss(x0 * scale, cond, mfn)
+                (grad,) = torch.autograd.grad(loss.sum(), x0, allow_unused=True)
+                factor = scheduler.alpha_bar(t_prev) ** 0.5
+            else:
+                xp = x_prev.detach().requires_grad_(True)
+                if t_prev >= 0:
+                    x0p = scheduler.predict_x0(guided_eps(model, xp, t_prev, cond, guidance_scale), t_prev, xp)
+                else:
+                    x0p = xp
+                loss = consistency_loss(x0p * scale, cond, mfn)
+                (grad,) = torch.autograd.grad(loss.sum(), xp, allow_unused=True)
+                factor = 1.0
+            trace.append(loss.detach())
+            if grad is not None:
+                grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
+                x_prev = x_prev - eta_correction * factor * grad
+            x = x_prev.detach()
+
+    points_mm = x * scale
+    l_cons = None
+    if has_params and mfn is not None:
+        assert cond is not None
+        with torch.no_grad():
+            l_cons = consistency_loss(points_mm, cond, mfn)
+    return SampleOutput(
+        points_mm=points_mm.detach(),
+        l_cons=l_cons,
+        l_cons_trace=torch.stack(trace) if trace else None,
+    )
+
+
+@torch.no_grad()
+def ddim_invert(
+    model: EpsModel,
+    scheduler: DDIMScheduler,
+    x0: torch.Tensor,
+    cond: Condition | None = None,
+    steps: int = 200,
+    guidance_scale: float = 1.0,
+    fixed_point_iters: int = 0,
+) -> torch.Tensor:
+    """DDIM inversion: clean points (B, N, 3), model space -> x_T, model space.
+
+    Each step maps x_{t_prev} to x_t with eps evaluated at x_{t_prev}; with
+    ``fixed_point_iters`` = k > 0 it then iterates x_t <- invert(eps(x_t, t))
+    k times, converging to the exact inverse of the DDIM step (k extra network
+    calls a step). ``sample(..., x_T=ddim_invert(...), correction=False)``
+    with the same steps, condition and guidance returns ``x0`` up to the
+    inversion's error (stated in tests/test_generate_schedulers.py and
+    tests/test_generate_sampling.py).
+    """
+    _check_common(model, scheduler, cond, guidance_scale)
+    if not isinstance(x0, torch.Tensor) or x0.ndim != 3 or x0.shape[-1] != 3:
+        raise SamplingError(f"x0 must be a (B, N, 3) tensor, got {getattr(x0, 'shape', type(x0).__name__)}")
+    if isinstance(fixed_point_iters, bool) or not isinstance(fixed_point_iters, int) or fixed_point_iters < 0:
+        raise SamplingError(f"fixed_point_iters must be an int >= 0, got {fixed_point_iters!r}")
+    scheduler.set_timesteps(steps)
+    x = x0.to(_device(model), torch.float32)
+    with _EvalMode(model):
+        for t in (int(v) for v in scheduler.inversion_timesteps):
+            x_prev = x
+            x = scheduler.invert(guided_eps(model, x_prev, t, cond, guidance_scale), t, x_prev)
+            for _ in range(fixed_point_iters):
+                x = scheduler.invert(guided_eps(model, x, t, cond, guidance_scale), t, x_prev)
+    return x

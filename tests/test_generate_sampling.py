@@ -1,0 +1,278 @@
+"""Sampling: DDIM through ``sample``, guidance, inversion round trips, and the Formula 10 correction.
+
+The toy measurement g(.) stands in for ``paramcad.measure.cloud.measure_cloud``: length and
+thickness from the spread of x and z (2 sqrt(3) std, the extent of a uniform spread), other
+parameters constant. The analytic eps model is exact for data ~ N(mu, sd^2 I) (see
+test_generate_schedulers.py).
+"""
+
+import importlib.util
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from paramcad.generate.conditioning import Condition
+from paramcad.generate.model import Denoiser, DenoiserConfig
+from paramcad.generate.sampling import (SamplingError, consistency_loss, ddim_invert, default_measure_fn,
+                                        guided_eps, sample)
+from paramcad.generate.schedulers import DDIMScheduler, DDPMScheduler
+
+TINY = DenoiserConfig(width=32, latent_width=32, n_latents=8, latent_layers=2, latent_heads=2, cond_dim=32,
+                      cond_hidden=32, cond_heads=4, cond_head_dim=8, time_dim=32)
+SCALE = 100.0
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def toy_measure(p):
+    """(B, N, 3) mm -> (B, 6): length = 2 sqrt(3) std(x), thickness = 2 sqrt(3) std(z), rest constant."""
+    B = p.shape[0]
+    k = 2 * math.sqrt(3)
+    const = lambda v: torch.full((B,), v, dtype=p.dtype)  # noqa: E731
+    return torch.stack([k * p[..., 0].std(dim=1), const(0.1), k * p[..., 2].std(dim=1), const(0.5), const(100.0),
+                        const(4.0)], dim=-1)
+
+
+class GaussianEps:
+    """Exact eps for x0 ~ N(mu, sd^2 I) in model space; differentiable in x."""
+
+    def __init__(self, sched, mu=0.0, sd=0.5):
+        self.ab, self.mu, self.sd = sched.alphas_cumprod, mu, sd
+        self.calls = 0
+
+    def __call__(self, x, t, cond=None):
+        self.calls += 1
+        ab = float(self.ab[t])
+        return math.sqrt(1 - ab) * (x - math.sqrt(ab) * self.mu) / (ab * self.sd**2 + 1 - ab)
+
+
+def _tiny(seed=0):
+    m = Denoiser(TINY)
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=g))
+    return m.eval()
+
+
+def _cond():
+    raw = np.full((2, 6), np.nan)
+    raw[0, 0] = 250.0  # length only
+    raw[1, [0, 2]] = [120.0, 30.0]  # length and thickness
+    return Condition.from_raw(raw)
+
+
+def test_sample_shapes_scale_and_determinism():
+    m = _tiny()
+    s = DDIMScheduler()
+    c = _cond()
+    a = sample(m, s, c, n_points=100, steps=5, correction=False, generator=torch.Generator().manual_seed(0))
+    b = sample(m, s, c, n_points=100, steps=5, correction=False, generator=torch.Generator().manual_seed(0))
+    assert a.points_mm.shape == (2, 100, 3) and torch.equal(a.points_mm, b.points_mm)
+    assert a.l_cons_trace is None
+    # mm = model units * coord_scale_mm: a 2x scale doubles the output for the same start noise
+    big = sample(m, s, c, n_points=100, steps=5, correction=False, generator=torch.Generator().manual_seed(0),
+                 coord_scale_mm=2 * TINY.coord_scale_mm)
+    assert torch.allclose(big.points_mm, 2 * a.points_mm)
+    # unconditional batch
+    assert sample(m, s, None, n_points=10, steps=3, batch_size=3).points_mm.shape == (3, 10, 3)
+    assert m.training is False
+
+
+def test_sample_with_analytic_eps_recovers_target_mean_in_mm():
+    s = DDIMScheduler()
+    eps = GaussianEps(s, mu=0.3, sd=0.4)
+    out = sample(eps, s, None, n_points=4000, steps=200, batch_size=2, coord_scale_mm=SCALE,
+                 generator=torch.Generator().manual_seed(1))
+    assert eps.calls == 200  # one call a step without guidance
+    pts = out.points_mm / SCALE
+    assert float(pts.mean()) == pytest.approx(0.3, abs=0.01)
+    assert float(pts.std()) == pytest.approx(0.4, rel=0.03)
+
+
+def test_guided_eps_formula_and_cost():
+    m = _tiny()
+    x = torch.randn(2, 30, 3)
+    c = _cond()
+    with torch.no_grad():
+        ec, eu = m(x, 400, c), m(x, 400, None)
+        assert torch.allclose(guided_eps(m, x, 400, c, 3.0), eu + 3.0 * (ec - eu), atol=1e-5)
+        assert torch.equal(guided_eps(m, x, 400, c, 1.0), ec)
+        assert torch.allclose(guided_eps(m, x, 400, c, 0.0), eu, atol=1e-6)
+    s = DDIMScheduler()
+    eps = GaussianEps(s)
+    sample(eps, s, c, n_points=8, steps=4, guidance_scale=2.0, correction=False, coord_scale_mm=SCALE)
+    assert eps.calls == 4  # conditional and unconditional branches batched in one call
+
+
+@pytest.mark.parametrize("iters, max_err", [(3, 1e-3)])
+def test_inversion_round_trip_with_small_network(iters, max_err):
+    """x0 -> ddim_invert -> sample returns x0: with 3 fixed-point iterations a step, max error
+    < 1e-3 (measured ~1e-4 for data of std 0.5, 100 steps). Plain inversion (eps taken at the
+    lower level) is only as good as the network is smooth: on this random-weight network it
+    measured RMS 0.16-0.39, and is only checked to be much worse."""
+    m = _tiny()
+    s = DDIMScheduler()
+    c = _cond()
+    x0 = 0.5 * torch.randn(2, 128, 3, generator=torch.Generator().manual_seed(2))
+    xT = ddim_invert(m, s, x0, c, steps=100, fixed_point_iters=iters)
+    back = sample(m, s, c, n_points=128, steps=100, x_T=xT, correction=False).points_mm / TINY.coord_scale_mm
+    err = float((back - x0).abs().max())
+    assert err < max_err
+    xT0 = ddim_invert(m, s, x0, c, steps=100)
+    back0 = sample(m, s, c, n_points=128, steps=100, x_T=xT0, correction=False).points_mm / TINY.coord_scale_mm
+    assert float((back0 - x0).abs().max()) > 10 * err
+
+
+def test_consistency_loss_counts_given_parameters_only():
+    c = _cond()
+    p = torch.randn(2, 500, 3) * 50
+    g = toy_measure(p)
+    loss = consistency_loss(p, c, toy_measure)
+    expect0 = ((g[0, 0] - 250.0) / 500.0) ** 2
+    expect1 = ((g[1, 0] - 120.0) / 500.0) ** 2 + ((g[1, 2] - 30.0) / 10.0) ** 2
+    assert torch.allclose(loss, torch.stack([expect0, expect1]), rtol=1e-5)
+    with pytest.raises(SamplingError, match=r"\(B, 6\)"):
+        consistency_loss(p, c, lambda q: q[..., :5].mean(1))
+
+
+@pytest.mark.parametrize("mode", ["x0", "model"])
+def test_gradient_correction_lowers_consistency_loss(mode):
+    """Same start noise, with and without Formula 10: the correction lowers L_cons.
+
+    Data sd 0.5 (model units) gives thickness ~173 mm against a target of 30 mm. Measured
+    L_cons of row 1 without correction 162; with eta = 1e-3 (paper) 151; with eta = 0.1, 0.08.
+    """
+    s = DDIMScheduler()
+    eps = GaussianEps(s, sd=0.5)
+    c = _cond()
+    kw = dict(n_points=512, steps=50, generator=None, measure_fn=toy_measure, coord_scale_mm=SCALE,
+              correction_grad=mode)
+    off = sample(eps, s, c, correction=False, x_T=torch.randn(2, 512, 3, generator=torch.Generator().manual_seed(3)),
+                 **kw)
+    for eta_c, factor in ((1e-3, 0.99), (0.1, 0.01)):
+        on = sample(eps, s, c, correction=True, eta_correction=eta_c,
+                    x_T=torch.randn(2, 512, 3, generator=torch.Generator().manual_seed(3)), **kw)
+        assert on.l_cons is not None and off.l_cons is not None
+        assert bool((on.l_cons <= off.l_cons).all())
+        assert float(on.l_cons[1]) < factor * float(off.l_cons[1]), (eta_c, on.l_cons, off.l_cons)
+        assert on.l_cons_trace is not None and on.l_cons_trace.shape == (50, 2)
+    # the trace without correction is available for measuring the effect
+    traced = sample(eps, s, c, correction=False, return_trace=True,
+                    x_T=torch.randn(2, 512, 3, generator=torch.Generator().manual_seed(3)), **kw)
+    assert traced.l_cons_trace.shape == (50, 2) and torch.equal(traced.points_mm, off.points_mm)
+
+
+def test_no_given_parameter_means_no_correction():
+    s = DDIMScheduler()
+    eps = GaussianEps(s)
+    c = Condition.from_raw(np.full((1, 6), np.nan), ["vehicle"])
+    calls = []
+
+    def spy(p):
+        calls.append(1)
+        return toy_measure(p)
+
+    kw = dict(n_points=64, steps=10, measure_fn=spy, coord_scale_mm=SCALE)
+    a = sample(eps, s, c, correction=True, x_T=torch.ones(1, 64, 3), **kw)
+    b = sample(eps, s, c, correction=False, x_T=torch.ones(1, 64, 3), **kw)
+    assert torch.equal(a.points_mm, b.points_mm) and not calls and a.l_cons is None
+
+
+def test_non_finite_measurement_does_not_poison_sample():
+    s = DDIMScheduler()
+    eps = GaussianEps(s)
+    c = _cond()
+
+    def nan_thickness(p):
+        g = toy_measure(p)
+        return torch.cat([g[:, :2], g[:, 2:3] * float("nan"), g[:, 3:]], dim=1)
+
+    out = sample(eps, s, c, n_points=64, steps=10, measure_fn=nan_thickness, coord_scale_mm=SCALE,
+                 eta_correction=0.1)
+    assert bool(torch.isfinite(out.points_mm).all()) and bool(torch.isfinite(out.l_cons).all())
+
+
+def test_missing_measurement_module_is_a_clear_error():
+    if importlib.util.find_spec("paramcad.measure.cloud") is not None:
+        fn = default_measure_fn()
+        assert callable(fn)
+        return
+    s = DDIMScheduler()
+    with pytest.raises(SamplingError, match="measure_fn"):
+        sample(GaussianEps(s), s, _cond(), n_points=8, steps=2, coord_scale_mm=SCALE)
+    # without the correction it samples, and l_cons is simply not computed
+    out = sample(GaussianEps(s), s, _cond(), n_points=8, steps=2, coord_scale_mm=SCALE, correction=False)
+    assert out.l_cons is None
+
+
+def test_bad_arguments_raise():
+    m = _tiny()
+    s = DDIMScheduler()
+    c = _cond()
+    for kw, frag in ((dict(scheduler=DDPMScheduler()), "DDIMScheduler"), (dict(guidance_scale=-1.0), "guidance"),
+                     (dict(eta_correction=-1.0), "eta_correction"), (dict(correction_grad="adam"), "correction_grad"),
+                     (dict(n_points=0), "n_points"), (dict(batch_size=5), "batch_size"),
+                     (dict(x_T=torch.zeros(2, 7, 3)), "x_T"), (dict(cond="long"), "Condition"),
+                     (dict(scheduler=DDIMScheduler(num_train_timesteps=500)), "train timesteps")):
+        args = dict(model=m, scheduler=s, cond=c, n_points=8, steps=2)
+        args.update(kw)
+        with pytest.raises(SamplingError, match=frag):
+            sample(**args)
+    with pytest.raises(SamplingError, match="coord_scale_mm"):
+        sample(GaussianEps(s), s, None, n_points=4, steps=2)
+    with pytest.raises(SamplingError, match="fixed_point_iters"):
+        ddim_invert(m, s, torch.zeros(2, 4, 3), c, steps=2, fixed_point_iters=-1)
+
+
+def test_correction_steps_limits_correction_to_the_last_steps():
+    s = DDIMScheduler()
+    eps = GaussianEps(s)
+    c = _cond()
+    calls = []
+
+    def spy(p):
+        calls.append(1)
+        return toy_measure(p)
+
+    kw = dict(n_points=128, steps=20, measure_fn=spy, coord_scale_mm=SCALE, eta_correction=0.1)
+    x_T = torch.randn(2, 128, 3, generator=torch.Generator().manual_seed(4))
+    off = sample(eps, s, c, correction=False, x_T=x_T, **kw)
+    calls.clear()
+    none = sample(eps, s, c, correction=True, correction_steps=0, x_T=x_T, **kw)
+    assert torch.equal(none.points_mm, off.points_mm)
+    five = sample(eps, s, c, correction=True, correction_steps=5, x_T=x_T, **kw)
+    full = sample(eps, s, c, correction=True, x_T=x_T, **kw)
+    assert float(full.l_cons[1]) < float(five.l_cons[1]) < float(off.l_cons[1])
+    assert five.l_cons_trace.shape == (5, 2) and full.l_cons_trace.shape == (20, 2)
+    calls.clear()
+    sample(eps, s, c, correction=True, correction_steps=5, x_T=x_T, **kw)
+    assert len(calls) == 5 + 1  # measured only where corrected, plus the final l_cons
+    with pytest.raises(SamplingError, match="correction_steps"):
+        sample(eps, s, c, correction_steps=-1, x_T=x_T, **kw)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("paramcad.measure.cloud") is None,
+                    reason="paramcad.measure.cloud not present")
+def test_correction_with_the_real_measurement():
+    """Default g = measure_cloud: length 250 mm and thickness 5 mm asked of a Gaussian blob (sd 50 mm).
+    Measured L_cons 7.33 without and 5.59 with eta = 1e-2 over the last 5 of 20 steps."""
+    from paramcad.measure.cloud import measure_cloud
+
+    s = DDIMScheduler()
+    raw = np.full((1, 6), np.nan)
+    raw[0, [0, 2]] = [250.0, 5.0]
+    c = Condition.from_raw(raw)
+    x_T = torch.randn(1, 256, 3, generator=torch.Generator().manual_seed(0))
+    kw = dict(n_points=256, steps=20, coord_scale_mm=SCALE, x_T=x_T, correction_steps=5, eta_correction=1e-2)
+    off = sample(GaussianEps(s), s, c, correction=False, measure_fn=measure_cloud, **kw)
+    on = sample(GaussianEps(s), s, c, correction=True, **kw)  # measure_fn defaults to measure_cloud
+    assert float(on.l_cons[0]) < 0.9 * float(off.l_cons[0])
