@@ -290,17 +290,13 @@ def _triangle_areas(tri: np.ndarray) -> np.ndarray:
 
 
 def _sample_triangles(tri: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    area = _triangle_areas(tri)
-    total = area.sum()
-    if not total > 0.0:
-        raise PointCloudError("faces: the mesh has zero surface area")
-    cdf = np.cumsum(area / total)
-    idx = np.minimum(np.searchsorted(cdf, rng.random(n), side="right"), len(tri) - 1)
-    r1 = np.sqrt(rng.random(n))
-    r2 = rng.random(n)
-    u, v, w = 1.0 - r1, r1 * (1.0 - r2), r1 * r2  # uniform on the triangle (Osada et al. 2002)
-    t = tri[idx]
-    return u[:, None] * t[:, 0] + v[:, None] * t[:, 1] + w[:, None] * t[:, 2]
+    from paramcad.errors import GeometryError
+    from paramcad.sampling import sample_triangles
+
+    try:
+        return sample_triangles(tri, n, rng)[0]
+    except GeometryError:
+        raise PointCloudError("faces: the mesh has zero surface area") from None
 
 
 def sample_surface(vertices: Any, faces: Any, n: int, rng: np.random.Generator | int | None = 0) -> np.ndarray:

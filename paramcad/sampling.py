@@ -36,6 +36,7 @@ __all__ = [
     "triangle_areas",
     "triangle_normals",
     "sample_surface",
+    "sample_triangles",
     "sample_solid",
     "sample_solid_exact",
     "as_topods",
@@ -242,6 +243,26 @@ def _check_mesh_arrays(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarra
     return v, f.astype(np.int64)
 
 
+def sample_triangles(tri: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform-by-area points on triangles (Osada et al. 2002, sqrt barycentric trick).
+
+    tri : (F, 3, 3) float, mm, the triangles' corners; n : number of points.
+    Returns points (n, 3) float and the index (n,) of the triangle of each.
+    """
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    total = area.sum()
+    if not total > 0:
+        raise GeometryError("mesh has zero total area")
+    cdf = np.cumsum(area)
+    cdf /= cdf[-1]
+    fi = np.minimum(np.searchsorted(cdf, rng.random(n), side="right"), len(tri) - 1)
+    r1 = np.sqrt(rng.random(n))
+    r2 = rng.random(n)
+    t = tri[fi]
+    pts = (1 - r1)[:, None] * t[:, 0] + (r1 * (1 - r2))[:, None] * t[:, 1] + (r1 * r2)[:, None] * t[:, 2]
+    return pts, fi
+
+
 def sample_surface(
     vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -258,18 +279,7 @@ def sample_surface(
         raise PointCloudError(f"n must be a positive integer, got {n!r}")
     if not isinstance(rng, np.random.Generator):
         raise PointCloudError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    area = triangle_areas(v, f)
-    total = area.sum()
-    if not total > 0:
-        raise GeometryError("mesh has zero total area")
-    cdf = np.cumsum(area)
-    cdf /= cdf[-1]
-    fi = np.searchsorted(cdf, rng.random(n), side="right")
-    fi = np.minimum(fi, len(f) - 1)
-    r1 = np.sqrt(rng.random(n))
-    r2 = rng.random(n)
-    t = v[f[fi]]
-    pts = (1 - r1)[:, None] * t[:, 0] + (r1 * (1 - r2))[:, None] * t[:, 1] + (r1 * r2)[:, None] * t[:, 2]
+    pts, fi = sample_triangles(v[f], n, rng)
     nrm = triangle_normals(v, f)[fi]
     return pts, nrm, fi
 
