@@ -87,9 +87,9 @@ def test_corrupted_part_and_missing_dir_raise(built, tmp_path):
 
     copy = tmp_path / "copy"
     shutil.copytree(out, copy)
-    victim = sorted((copy / "parts").glob("*.safetensors"))[0]
-    victim.write_bytes(victim.read_bytes()[:100])
     ds = load(copy)
+    victim = copy / "parts" / f"{ds.ids[0]}.safetensors"
+    victim.write_bytes(victim.read_bytes()[:100])
     with pytest.raises(DatasetError, match="cannot read"):
         ds[0]
     (copy / "manifest.json").write_text("{not json")
