@@ -1,0 +1,190 @@
+"""Reconstruct stage: point cloud (mm) -> watertight, outward, checked triangle mesh.
+
+Pipeline of paper section II.D, one module per sub-stage::
+
+    outliers.py   density outlier removal (mu - 2 sigma on log kNN density)
+    normals.py    PCA normals, MST-consistent, outward (divergence-theorem sign)
+    poisson.py    screened Poisson (adobe-lagrange), largest component, small holes
+    smoothing.py  Taubin / volume-constrained Laplacian, 20 x 0.3
+    optimise.py   Formulas 12-15 by gradient descent in torch (when targets given)
+    checks.py     watertight + manifold (trimesh process=False, manifold3d),
+                  outward, no self-intersections, near the input points
+
+Settings are the frozen dataclasses of :mod:`paramcad.reconstruct.config`
+(paper defaults in one place). ``import paramcad.reconstruct`` loads neither
+lagrange nor torch; they load when first used.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from paramcad.errors import PointCloudError
+from paramcad.reconstruct.checks import check_mesh, mesh_report, raise_if_failed
+from paramcad.reconstruct.config import (
+    CheckConfig,
+    NormalConfig,
+    OptimiseConfig,
+    OutlierConfig,
+    PoissonConfig,
+    ReconstructConfig,
+    SmoothingConfig,
+)
+from paramcad.reconstruct.normals import estimate_normals
+from paramcad.reconstruct.optimise import OptimiseTargets, optimise_mesh
+from paramcad.reconstruct.outliers import density_outlier_mask, validate_points
+from paramcad.reconstruct.poisson import close_small_holes, largest_component, screened_poisson
+from paramcad.reconstruct.smoothing import smooth_mesh, untangle
+
+__all__ = [
+    "CheckConfig",
+    "MeshResult",
+    "NormalConfig",
+    "OptimiseConfig",
+    "OptimiseTargets",
+    "OutlierConfig",
+    "PoissonConfig",
+    "ReconstructConfig",
+    "SmoothingConfig",
+    "check_mesh",
+    "density_outlier_mask",
+    "estimate_normals",
+    "mesh_report",
+    "optimise_mesh",
+    "reconstruct_mesh",
+    "screened_poisson",
+    "smooth_mesh",
+]
+
+
+@dataclass(frozen=True)
+class MeshResult:
+    """A reconstructed mesh.
+
+    vertices : (V, 3) float64, mm (read-only array)
+    faces    : (F, 3) int64, outward winding (read-only array)
+    report   : counts and seconds per sub-stage (see :func:`reconstruct_mesh`)
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    report: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("vertices", "faces"):
+            arr = np.array(getattr(self, name))
+            arr.flags.writeable = False
+            object.__setattr__(self, name, arr)
+
+
+def reconstruct_mesh(
+    points: Any,
+    config: ReconstructConfig = ReconstructConfig(),
+    targets: OptimiseTargets | None = None,
+) -> MeshResult:
+    """Points -> watertight outward mesh (paper section II.D).
+
+    points  : (n, 3) float, mm, finite, n >= ``config.min_points``
+    config  : :class:`ReconstructConfig`
+    targets : :class:`OptimiseTargets` for Formulas 12-15; None (or no active
+              term) skips the optimisation
+    Returns :class:`MeshResult`. ``report`` keys: ``n_input``, ``n_kept``,
+    ``n_outliers``, ``normals`` (orientation info), ``poisson`` (vertex/face
+    counts, components, hole filling), ``optimise`` (initial/final terms,
+    iterations, converged; or ``"skipped"``), ``smoothing`` (method, guard:
+    intersecting pairs found and vertices reverted), ``checks`` (see
+    :func:`mesh_report`), ``seconds`` (per sub-stage and ``total``).
+
+    Raises PointCloudError for an empty, non-finite, wrongly shaped or too
+    small cloud; GeometryError when a final check fails (with
+    ``config.checks.raise_on_failure``).
+    """
+    t_all = time.perf_counter()
+    seconds: dict[str, float] = {}
+    report: dict[str, Any] = {"seconds": seconds}
+    if config.min_points < 26:
+        raise PointCloudError(
+            f"config.min_points: must be >= 26 (normals need 25 neighbours), got {config.min_points}"
+        )
+    pts = validate_points(points, "points", min_points=config.min_points)
+    report["n_input"] = int(pts.shape[0])
+
+    t = time.perf_counter()
+    if config.outliers.enabled:
+        keep = density_outlier_mask(pts, config.outliers.k, config.outliers.n_sigma,
+                                    config.outliers.min_ratio)
+        pts = pts[keep]
+    seconds["outliers"] = time.perf_counter() - t
+    report["n_kept"] = int(pts.shape[0])
+    report["n_outliers"] = report["n_input"] - report["n_kept"]
+    if pts.shape[0] < config.min_points:
+        raise PointCloudError(
+            f"points: only {pts.shape[0]} of {report['n_input']} points survive outlier "
+            f"removal, at least {config.min_points} are needed"
+        )
+
+    t = time.perf_counter()
+    normals, ninfo = estimate_normals(pts, k=config.normals.k, orient_k=config.normals.orient_k,
+                                      gamma=config.normals.gamma)
+    seconds["normals"] = time.perf_counter() - t
+    report["normals"] = {"components": ninfo["components"],
+                         "flipped_components": ninfo["flipped_components"]}
+
+    t = time.perf_counter()
+    pc = config.poisson
+    v, f = screened_poisson(pts, normals, pc.depth, pc.point_weight, pc.samples_per_node)
+    prep: dict[str, Any] = {"raw_vertices": int(v.shape[0]), "raw_faces": int(f.shape[0])}
+    if pc.keep_largest:
+        v, f, cinfo = largest_component(v, f)
+        prep.update(cinfo)
+    if pc.close_holes_max > 0:
+        v, f, hinfo = close_small_holes(v, f, pc.close_holes_max)
+        prep.update(hinfo)
+    seconds["poisson"] = time.perf_counter() - t
+    report["poisson"] = prep
+
+    t = time.perf_counter()
+    sc = config.smoothing
+    v_smooth = smooth_mesh(v, f, sc.iterations, sc.lamb, sc.method, sc.pass_band)
+    report["smoothing"] = {"method": sc.method, "iterations": sc.iterations}
+    if sc.guard and sc.iterations > 0:
+        v_smooth, ginfo = untangle(v, v_smooth, f)
+        report["smoothing"].update(ginfo)
+    v = v_smooth
+    seconds["smoothing"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    oc = config.optimise
+    if oc.enabled and targets is not None and targets.active():
+        v, oinfo = optimise_mesh(
+            v, f, targets, alpha=oc.alpha, beta=oc.beta, lambda_sym=oc.lambda_sym,
+            lambda_int=oc.lambda_int, step=oc.step, iterations=oc.iterations, rtol=oc.rtol,
+            patience=oc.patience, refresh_every=oc.refresh_every, max_move=oc.max_move,
+            max_turn_step=oc.max_turn_step, max_turn_total=oc.max_turn_total,
+            check_every=oc.check_every, max_backtracks=oc.max_backtracks,
+            threads=oc.threads, check=False,
+        )
+        report["optimise"] = {k: oinfo[k] for k in
+                              ("iterations", "converged", "initial", "final", "plane",
+                               "interface_faces", "damped_vertex_steps", "backtracks")}
+    else:
+        report["optimise"] = "skipped"
+    seconds["optimise"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    cc = config.checks
+    rep = mesh_report(v, f, cc.self_intersection, cc.max_faces_self_intersection,
+                      points=pts, fidelity_ratio=cc.fidelity_ratio,
+                      fidelity_share=cc.fidelity_share)
+    seconds["checks"] = time.perf_counter() - t
+    report["checks"] = rep
+    report["n_vertices"] = int(v.shape[0])
+    report["n_faces"] = int(f.shape[0])
+    seconds["total"] = time.perf_counter() - t_all
+    if cc.raise_on_failure:
+        raise_if_failed(rep, "reconstructed mesh")
+    return MeshResult(v, f, report)

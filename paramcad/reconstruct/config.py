@@ -1,0 +1,123 @@
+"""Frozen settings of the reconstruct stage, one dataclass per sub-stage.
+
+Every paper default (section II.D) lives here and nowhere else:
+
+=================  ===========================  =========================
+sub-stage          setting                      paper value
+=================  ===========================  =========================
+outliers           density < mu - 2 sigma       ``n_sigma = 2`` (on LOG density)
+poisson            octree depth                 ``depth = 12``
+poisson            weight balance               ``point_weight = 0.001``
+smoothing          Laplacian iterations, coef.  ``iterations = 20``, ``lamb = 0.3``
+optimise           alpha, beta (Formula 12)     0.6, 0.4
+optimise           lambda1, lambda2 (Formula 15) 0.5, 0.3
+optimise           step, iterations             1e-4, 500
+=================  ===========================  =========================
+
+Settings that are ours (not in the paper) say so in their comment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = [
+    "OutlierConfig",
+    "NormalConfig",
+    "PoissonConfig",
+    "SmoothingConfig",
+    "OptimiseConfig",
+    "CheckConfig",
+    "ReconstructConfig",
+]
+
+
+@dataclass(frozen=True)
+class OutlierConfig:
+    """Density outlier removal, :mod:`paramcad.reconstruct.outliers`."""
+
+    enabled: bool = True
+    k: int = 16                 # ours: neighbours of the kNN density
+    n_sigma: float = 2.0        # paper: drop density < mu - 2 sigma (we apply it to log density)
+    min_ratio: float = 2.0      # ours: also need mean kNN distance >= 2 x median (1 = paper only)
+
+
+@dataclass(frozen=True)
+class NormalConfig:
+    """PCA normals and orientation, :mod:`paramcad.reconstruct.normals`."""
+
+    k: tuple[int, ...] = (8, 12, 16, 24)  # ours: PCA sizes, least surface variation wins
+    orient_k: int = 8                      # ours: kNN graph of the MST propagation
+    gamma: float = 1.0                     # ours: edge-tilt term of the MST weight (0 = Hoppe)
+
+
+@dataclass(frozen=True)
+class PoissonConfig:
+    """Screened Poisson (adobe-lagrange), :mod:`paramcad.reconstruct.poisson`."""
+
+    depth: int = 12               # paper
+    point_weight: float = 0.001   # paper ("weight balance parameter")
+    samples_per_node: float = 1.5  # Kazhdan's default
+    keep_largest: bool = True     # keep the largest connected component
+    close_holes_max: int = 64     # ours: fill holes of <= 64 boundary vertices (0 = off)
+
+
+@dataclass(frozen=True)
+class SmoothingConfig:
+    """Laplacian-type smoothing, :mod:`paramcad.reconstruct.smoothing`."""
+
+    iterations: int = 20          # paper
+    lamb: float = 0.3             # paper ("smoothing coefficient")
+    method: str = "taubin"        # ours: "taubin" (no shrinkage) or "laplacian" (volume-rescaled)
+    pass_band: float = 0.05       # ours: Taubin k_PB = 1/lamb - 1/nu
+    guard: bool = True            # ours: revert smoothing locally where it made faces intersect
+
+
+@dataclass(frozen=True)
+class OptimiseConfig:
+    """Constrained optimisation (Formulas 12-15), :mod:`paramcad.reconstruct.optimise`.
+
+    Runs only when :func:`paramcad.reconstruct.reconstruct_mesh` is given
+    targets with at least one active term.
+    """
+
+    enabled: bool = True
+    alpha: float = 0.6            # paper
+    beta: float = 0.4             # paper
+    lambda_sym: float = 0.5       # paper lambda1
+    lambda_int: float = 0.3       # paper lambda2
+    step: float = 1e-4            # paper
+    iterations: int = 500         # paper
+    rtol: float = 1e-7            # ours: convergence, relative decrease per step
+    patience: int = 20            # ours: ... for this many steps in a row
+    refresh_every: int = 10       # ours: recompute NN correspondences every n steps
+    max_move: float = 0.1         # ours: per-step move cap, x mean edge length
+    max_turn_step: float = 5.0    # ours: trust region, deg a face may turn per step
+    max_turn_total: float = 60.0  # ours: ... and in total from the start
+    check_every: int = 50         # ours: self-intersection checkpoint / backtrack period (0 = off)
+    max_backtracks: int = 4       # ours: step halvings before giving up
+    threads: int = 1              # ours: torch threads during the loop
+
+
+@dataclass(frozen=True)
+class CheckConfig:
+    """Final mesh checks, :mod:`paramcad.reconstruct.checks`."""
+
+    self_intersection: bool = True
+    max_faces_self_intersection: int = 400_000  # ours: skip the pair test above this
+    fidelity_ratio: float = 6.0                 # ours: a vertex this many point spacings away is "far"
+    fidelity_share: float = 0.01                # ours: fail when more vertices than this are far
+    raise_on_failure: bool = True               # False: record failures in the report only
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    """All sub-stages of points -> watertight mesh."""
+
+    min_points: int = 100         # ours: fewer input points raise PointCloudError
+    outliers: OutlierConfig = field(default_factory=OutlierConfig)
+    normals: NormalConfig = field(default_factory=NormalConfig)
+    poisson: PoissonConfig = field(default_factory=PoissonConfig)
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    optimise: OptimiseConfig = field(default_factory=OptimiseConfig)
+    checks: CheckConfig = field(default_factory=CheckConfig)

@@ -1,0 +1,132 @@
+"""Laplacian smoothing of the Poisson mesh (paper: 20 iterations, coefficient 0.3).
+
+Thin wrapper over :mod:`trimesh.smoothing` (umbrella Laplacian, equal weights
+over the 1-ring). Two methods, both only move vertices (faces, hence topology
+and watertightness, are untouched):
+
+``"taubin"`` (default)
+    Taubin's lambda|mu filter (Taubin 1995, "A signal processing approach to
+    fair surface design"), ``trimesh.smoothing.filter_taubin``: even iterations
+    shrink with ``lamb`` (0.3, the paper's coefficient), odd ones inflate with
+    ``nu``. Taubin's pass-band condition ``0 < 1/lamb - 1/nu < 0.1`` with
+    lamb = 0.3 needs nu in (0.3, 0.3093); we take ``1/nu = 1/lamb - 0.05``
+    (nu = 0.3046). 20 iterations = 10 shrink + 10 inflate steps.
+``"laplacian"``
+    Plain explicit Laplacian, ``filter_laplacian(lamb=0.3, iterations=20,
+    volume_constraint=True)``: after every step trimesh rescales the whole mesh
+    about its centre of mass to the initial volume. That restores volume
+    globally, not locally: on a thin wall it rounds edges and then inflates the
+    whole part (measured in ``docs/reconstruct.md``).
+
+Why Taubin is the default: on our test meshes it changed the volume least and
+moved the surface least from the truth (table in ``docs/reconstruct.md``).
+
+Guard (ours): umbrella smoothing can fold a sliver triangle of the Poisson mesh
+through its neighbours (seen once in three seeds on the 2 mm shell at 25,000
+points: 5 intersecting face pairs after Taubin, none before). :func:`untangle`
+puts the vertices of intersecting faces, and a growing ring around them, back
+where they were before smoothing until no pair intersects.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from paramcad.errors import GeometryError
+
+__all__ = ["smooth_mesh", "taubin_nu", "untangle"]
+
+
+def taubin_nu(lamb: float, pass_band: float = 0.05) -> float:
+    """The inflate factor nu with ``1/lamb - 1/nu = pass_band`` (Taubin's k_PB)."""
+    if not (0 < lamb < 1) or not (0 < pass_band < 1 / lamb):
+        raise GeometryError(f"lamb: need 0 < lamb < 1 and 0 < pass_band < 1/lamb, got {lamb}, {pass_band}")
+    return 1.0 / (1.0 / lamb - pass_band)
+
+
+def smooth_mesh(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    iterations: int = 20,
+    lamb: float = 0.3,
+    method: str = "taubin",
+    pass_band: float = 0.05,
+) -> np.ndarray:
+    """Smoothed copy of ``vertices``; faces are unchanged.
+
+    vertices   : (V, 3) float, mm
+    faces      : (F, 3) int
+    iterations : passes (paper: 20)
+    lamb       : smoothing coefficient (paper: 0.3)
+    method     : "taubin" or "laplacian" (volume-constrained), see module docstring
+    pass_band  : Taubin's k_PB, only for "taubin"
+    Returns (V, 3) float64, mm.
+    """
+    import trimesh
+
+    if method not in ("taubin", "laplacian"):
+        raise GeometryError(f"method: expected 'taubin' or 'laplacian', got {method!r}")
+    if not (isinstance(iterations, (int, np.integer)) and iterations >= 0):
+        raise GeometryError(f"iterations: must be an integer >= 0, got {iterations!r}")
+    if not (0 < lamb < 1):
+        raise GeometryError(f"lamb: must be in (0, 1), got {lamb}")
+    mesh = trimesh.Trimesh(np.array(vertices, dtype=np.float64), np.asarray(faces), process=False)
+    if iterations == 0:
+        return np.array(mesh.vertices)
+    if method == "taubin":
+        trimesh.smoothing.filter_taubin(
+            mesh, lamb=lamb, nu=taubin_nu(lamb, pass_band), iterations=int(iterations)
+        )
+    else:
+        trimesh.smoothing.filter_laplacian(
+            mesh, lamb=lamb, iterations=int(iterations), volume_constraint=True
+        )
+    out = np.array(mesh.vertices, dtype=np.float64)
+    if not np.all(np.isfinite(out)):
+        raise GeometryError("smoothing: produced non-finite vertices")
+    return out
+
+
+def untangle(
+    before: np.ndarray, after: np.ndarray, faces: np.ndarray, rounds: int = 4
+) -> tuple[np.ndarray, dict]:
+    """Revert smoothing locally where it created self-intersections.
+
+    before, after : (V, 3) float, mm, vertices before / after smoothing
+    faces         : (F, 3) int
+    rounds        : round r reverts the vertices of intersecting faces plus r
+                    rings of neighbours; after the last round everything left
+                    is reverted only if intersections remain
+    Returns (vertices, info) with info keys ``intersecting_pairs`` (found after
+    smoothing), ``reverted_vertices`` and ``rounds``.
+    """
+    from scipy.sparse import coo_matrix
+
+    from paramcad.reconstruct.checks import self_intersecting_pairs
+
+    f = np.asarray(faces, dtype=np.int64)
+    v = np.array(after, dtype=np.float64)
+    b = np.asarray(before, dtype=np.float64)
+    nv = v.shape[0]
+    rows = np.repeat(f, 3, axis=1).ravel()
+    cols = np.tile(f, (1, 3)).ravel()
+    adj = coo_matrix((np.ones(rows.size, dtype=bool), (rows, cols)), shape=(nv, nv)).tocsr()
+    reverted = np.zeros(nv, dtype=bool)
+    info = {"intersecting_pairs": 0, "reverted_vertices": 0, "rounds": 0}
+    for r in range(rounds + 1):
+        pairs = self_intersecting_pairs(v, f)
+        if r == 0:
+            info["intersecting_pairs"] = int(pairs.shape[0])
+        if pairs.shape[0] == 0:
+            break
+        info["rounds"] = r + 1
+        bad = np.zeros(nv, dtype=bool)
+        bad[np.unique(f[pairs.ravel()])] = True
+        for _ in range(r + 1):
+            bad = bad | (adj @ bad)
+        if r == rounds:
+            bad[:] = True
+        reverted |= bad
+        v[bad] = b[bad]
+    info["reverted_vertices"] = int(reverted.sum())
+    return v, info

@@ -1,0 +1,213 @@
+"""Poisson, largest component, hole filling, smoothing and the mesh checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from paramcad.errors import GeometryError, PointCloudError
+from paramcad.reconstruct import _analytic as A
+from paramcad.reconstruct.checks import (
+    _tri_tri_overlap,
+    check_mesh,
+    mesh_report,
+    raise_if_failed,
+    self_intersecting_pairs,
+    signed_volume,
+)
+from paramcad.reconstruct.poisson import close_small_holes, largest_component, screened_poisson
+from paramcad.reconstruct.smoothing import smooth_mesh, taubin_nu, untangle
+
+# ---------------------------------------------------------------- Poisson
+
+
+@pytest.mark.parametrize("gen, volume", [
+    (A.sphere, 4 / 3 * np.pi * 40**3),
+    (A.torus, 2 * np.pi**2 * 40 * 12**2),
+], ids=["sphere", "torus"])
+def test_poisson_true_normals_watertight_close_to_truth(gen, volume):
+    p, n, dist = gen(2048)
+    v, f = screened_poisson(p, n, depth=12, point_weight=0.001)
+    v, f, info = largest_component(v, f)
+    assert info["components"] == 1
+    rep = check_mesh(v, f)
+    assert rep["volume"] == pytest.approx(volume, rel=0.01)
+    assert dist(v).mean() < 0.1  # mm
+
+
+def test_poisson_rejects_bad_arguments():
+    p, n, _ = A.sphere(200)
+    with pytest.raises(PointCloudError, match="normals"):
+        screened_poisson(p, n[:10])
+    with pytest.raises(PointCloudError, match="depth"):
+        screened_poisson(p, n, depth=0)
+    with pytest.raises(PointCloudError, match="point_weight"):
+        screened_poisson(p, n, point_weight=-1.0)
+
+
+def test_largest_component_keeps_the_bigger_part():
+    big = trimesh.creation.icosphere(3, radius=5.0)
+    small = trimesh.creation.icosphere(1, radius=1.0)
+    small.apply_translation([20, 0, 0])
+    both = trimesh.util.concatenate([small, big])
+    v, f, info = largest_component(both.vertices, both.faces)
+    assert info == {"components": 2, "faces_dropped": len(small.faces)}
+    assert len(f) == len(big.faces) and len(v) == len(big.vertices)
+    assert np.allclose(np.sort(v, axis=0), np.sort(big.vertices, axis=0))
+
+
+def test_close_small_holes_makes_watertight():
+    s = trimesh.creation.icosphere(3, radius=5.0)
+    v, f, info = close_small_holes(s.vertices, s.faces[1:])
+    assert info["boundary_edges_before"] == 3 and info["boundary_edges_after"] == 0
+    check_mesh(v, f)
+    v2, f2, info2 = close_small_holes(s.vertices, s.faces)
+    assert info2["boundary_edges_before"] == 0 and len(f2) == len(s.faces)
+
+
+# -------------------------------------------------------------- smoothing
+
+
+def _slow_taubin(v, f, lamb, nu, iterations):
+    nbrs = [set() for _ in range(len(v))]
+    for a, b, c in f:
+        nbrs[a] |= {b, c}
+        nbrs[b] |= {a, c}
+        nbrs[c] |= {a, b}
+    v = v.copy()
+    for it in range(iterations):
+        avg = np.array([v[sorted(nb)].mean(axis=0) for nb in nbrs])
+        v = v + (lamb if it % 2 == 0 else -nu) * (avg - v)
+    return v
+
+
+def test_taubin_matches_slow_reference():
+    s = trimesh.creation.icosphere(2, radius=3.0)
+    rng = np.random.default_rng(0)
+    v0 = s.vertices + 0.05 * rng.normal(size=s.vertices.shape)
+    got = smooth_mesh(v0, s.faces, iterations=20, lamb=0.3, method="taubin")
+    ref = _slow_taubin(v0, s.faces, 0.3, taubin_nu(0.3), 20)
+    np.testing.assert_allclose(got, ref, atol=1e-10)
+    assert 1 / 0.3 - 1 / taubin_nu(0.3) == pytest.approx(0.05)
+
+
+def test_smoothing_reduces_noise_and_keeps_volume():
+    s = trimesh.creation.icosphere(4, radius=20.0)
+    rng = np.random.default_rng(1)
+    v0 = s.vertices + 0.2 * rng.normal(size=s.vertices.shape)
+    err0 = np.abs(np.linalg.norm(v0, axis=1) - 20).mean()
+    vol0 = signed_volume(v0, s.faces)
+    for method in ("taubin", "laplacian"):
+        v = smooth_mesh(v0, s.faces, method=method)
+        assert np.abs(np.linalg.norm(v, axis=1) - 20).mean() < err0
+        assert signed_volume(v, s.faces) == pytest.approx(vol0, rel=5e-3)
+        check_mesh(v, s.faces)
+
+
+def test_smoothing_rejects_bad_method():
+    s = trimesh.creation.icosphere(1)
+    with pytest.raises(GeometryError, match="method"):
+        smooth_mesh(s.vertices, s.faces, method="bilateral")
+
+
+def test_untangle_reverts_a_fold():
+    s = trimesh.creation.icosphere(3, radius=10.0)
+    bad = s.vertices.copy()
+    bad[0] = -1.2 * bad[0]  # drag one vertex through the sphere: its fan pierces the far side
+    assert len(self_intersecting_pairs(bad, s.faces)) > 0
+    fixed, info = untangle(s.vertices, bad, s.faces)
+    assert info["intersecting_pairs"] > 0 and info["reverted_vertices"] >= 1
+    assert len(self_intersecting_pairs(fixed, s.faces)) == 0
+    np.testing.assert_allclose(fixed[0], s.vertices[0])
+
+
+# ----------------------------------------------------------------- checks
+
+
+def _seg_tri(p, q, t):
+    n = np.cross(t[1] - t[0], t[2] - t[0])
+    dp, dq = (p - t[0]) @ n, (q - t[0]) @ n
+    if dp * dq > 0 or dp == dq:
+        return False
+    x = p + (q - p) * dp / (dp - dq)
+    m = np.array([t[1] - t[0], t[2] - t[0]]).T
+    b, c = np.linalg.lstsq(m, x - t[0], rcond=None)[0]
+    return b >= 0 and c >= 0 and b + c <= 1
+
+
+def _slow_tri_tri(a, b):
+    return any(_seg_tri(a[i], a[(i + 1) % 3], b) for i in range(3)) or any(
+        _seg_tri(b[i], b[(i + 1) % 3], a) for i in range(3))
+
+
+@settings(max_examples=300)
+@given(arrays(np.float64, (2, 3, 3), elements=st.floats(-1, 1, allow_nan=False)))
+def test_property_triangle_test_matches_slow_reference(t):
+    a, b = t[0], t[1]
+    area = lambda x: np.linalg.norm(np.cross(x[1] - x[0], x[2] - x[0]))  # noqa: E731
+    if area(a) < 1e-3 or area(b) < 1e-3:
+        return  # degenerate triangles: the reference's plane test is undefined
+    fast = bool(_tri_tri_overlap(a[None], b[None], 1e-12)[0])
+    slow = _slow_tri_tri(a, b)
+    if fast != slow:
+        # may differ only where the triangles merely touch (the fast test calls
+        # touching separated): shrinking both a little about their centroids
+        # must then separate them for both tests
+        shrink = lambda x: x.mean(0) + (1 - 1e-6) * (x - x.mean(0))  # noqa: E731
+        a2, b2 = shrink(a), shrink(b)
+        assert not _slow_tri_tri(a2, b2), (a, b)
+        assert not _tri_tri_overlap(a2[None], b2[None], 1e-12)[0], (a, b)
+
+
+def test_check_mesh_accepts_closed_outward_mesh():
+    s = trimesh.creation.icosphere(3, radius=5.0)
+    rep = check_mesh(s.vertices, s.faces)
+    assert rep["watertight"] and rep["winding"] and rep["manifold3d"] == "NoError"
+    assert rep["volume"] > 0 and rep["self_intersections"] == 0 and rep["euler"] == 2
+
+
+def test_check_mesh_names_each_failed_check():
+    s = trimesh.creation.icosphere(3, radius=5.0)
+    with pytest.raises(GeometryError, match="'watertight'"):
+        check_mesh(s.vertices, s.faces[1:], name="probe")
+    with pytest.raises(GeometryError, match="'outward'"):
+        check_mesh(s.vertices, s.faces[:, ::-1])
+    other = trimesh.creation.icosphere(3, radius=5.0)
+    other.apply_translation([3.0, 0, 0])
+    both = trimesh.util.concatenate([s, other])
+    with pytest.raises(GeometryError, match="'self_intersection'"):
+        check_mesh(both.vertices, both.faces)
+    with pytest.raises(GeometryError, match="'shape'"):
+        check_mesh(s.vertices, s.faces + len(s.vertices))
+    flipped = s.faces.copy()
+    flipped[0] = flipped[0, ::-1]
+    rep = mesh_report(s.vertices, flipped)
+    assert "winding" in rep["failed"] and "manifold3d" in rep["failed"]
+
+
+def test_check_mesh_message_names_the_mesh():
+    s = trimesh.creation.icosphere(2)
+    with pytest.raises(GeometryError, match="^probe: check 'watertight'"):
+        check_mesh(s.vertices, s.faces[2:], name="probe")
+
+
+def test_fidelity_flags_a_surface_away_from_the_points():
+    s = trimesh.creation.icosphere(4, radius=10.0)
+    pts, _, _ = A.sphere(3000, radius=10.0)
+    rep = mesh_report(s.vertices, s.faces, points=pts)
+    assert "fidelity" not in rep["failed"] and rep["fidelity"]["max_ratio"] < 5
+    upper = pts[pts[:, 2] > 0]  # the points only cover half of the mesh
+    rep = mesh_report(s.vertices, s.faces, points=upper)
+    assert rep["failed"] == ["fidelity"] and rep["fidelity"]["far_share"] > 0.3
+    with pytest.raises(GeometryError, match="^probe: check 'fidelity'.*input point"):
+        raise_if_failed(rep, "probe")
+
+
+def test_self_intersection_check_skipped_above_limit():
+    s = trimesh.creation.icosphere(2)
+    rep = mesh_report(s.vertices, s.faces, max_faces_self_intersection=10)
+    assert rep["self_intersections"] is None and rep["failed"] == []

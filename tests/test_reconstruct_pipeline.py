@@ -1,0 +1,138 @@
+"""reconstruct_mesh end to end: validation, report, watertight results, the thin-wall case."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from paramcad.errors import GeometryError, PointCloudError
+from paramcad.reconstruct import (
+    CheckConfig,
+    MeshResult,
+    OptimiseConfig,
+    OptimiseTargets,
+    ReconstructConfig,
+    check_mesh,
+    reconstruct_mesh,
+)
+from paramcad.reconstruct import _analytic as A
+
+STAGES = ("outliers", "normals", "poisson", "smoothing", "optimise", "checks", "total")
+
+
+def test_sphere_2048_watertight_outward_close_to_truth():
+    p, _, dist = A.sphere(2048)
+    res = reconstruct_mesh(p)
+    assert isinstance(res, MeshResult)
+    rep = res.report
+    assert rep["checks"]["failed"] == [] and rep["checks"]["manifold3d"] == "NoError"
+    assert rep["checks"]["volume"] == pytest.approx(4 / 3 * np.pi * 40**3, rel=0.01)
+    assert dist(res.vertices).mean() < 0.1 and dist(res.vertices).max() < 0.5
+    assert set(STAGES) <= set(rep["seconds"]) and all(t >= 0 for t in rep["seconds"].values())
+    assert rep["n_input"] == rep["n_kept"] == 2048 and rep["optimise"] == "skipped"
+    assert rep["n_vertices"] == len(res.vertices) and rep["n_faces"] == len(res.faces)
+    check_mesh(res.vertices, res.faces)  # independent re-check of the returned arrays
+
+
+def test_result_is_frozen_and_read_only():
+    p, _, _ = A.sphere(500)
+    res = reconstruct_mesh(p)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.vertices = np.zeros((1, 3))  # type: ignore[misc]
+    with pytest.raises(ValueError):
+        res.vertices[0, 0] = 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ReconstructConfig().poisson.depth = 8  # type: ignore[misc]
+
+
+def test_paper_defaults_live_in_the_config():
+    c = ReconstructConfig()
+    assert (c.poisson.depth, c.poisson.point_weight) == (12, 0.001)
+    assert (c.smoothing.iterations, c.smoothing.lamb) == (20, 0.3)
+    assert c.outliers.n_sigma == 2.0
+    o = c.optimise
+    got = (o.alpha, o.beta, o.lambda_sym, o.lambda_int, o.step, o.iterations)
+    assert got == (0.6, 0.4, 0.5, 0.3, 1e-4, 500)
+
+
+def test_torus_with_planted_outliers_and_noise():
+    p, _, dist = A.torus(2048)
+    rng = np.random.default_rng(4)
+    p = p + 0.1 * rng.normal(size=p.shape)
+    out = rng.uniform(p.min(0) - 10, p.max(0) + 10, (60, 3))
+    res = reconstruct_mesh(np.vstack([p, out]))
+    assert res.report["n_outliers"] >= 30
+    assert res.report["checks"]["failed"] == []
+    assert res.report["checks"]["volume"] == pytest.approx(2 * np.pi**2 * 40 * 12**2, rel=0.02)
+    assert np.median(dist(res.vertices)) < 0.2
+
+
+def test_optimisation_runs_when_targets_are_given():
+    p, _, _ = A.sphere(1000)
+    cfg = ReconstructConfig(optimise=OptimiseConfig(iterations=30))
+    res = reconstruct_mesh(p, cfg, OptimiseTargets(kappa=0.02, plane="detect"))
+    opt = res.report["optimise"]
+    assert opt["iterations"] == 30 and opt["backtracks"] == 0
+    assert opt["final"]["total"] < opt["initial"]["total"]
+    assert res.report["checks"]["failed"] == []
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_thin_wall_shell_2048_known_failure_is_reported(seed):
+    """The known hard case: 2 mm walls at 2,048 points (spacing ~3.7 mm). The two
+    sides of a wall cannot be told apart, about half the normals point the wrong
+    way and Poisson returns an open surface, or a closed blob far from the points
+    (+1,000 % volume). The stage must raise, not return it. (If this starts to
+    pass, update docs/reconstruct.md.)"""
+    p, _, _ = A.box_shell(2048, seed=seed)
+    rng = np.random.default_rng(100 + seed)
+    p = np.vstack([p, rng.uniform(p.min(0) - 10, p.max(0) + 10, (41, 3))])
+    with pytest.raises(GeometryError, match=r"reconstructed mesh: check '(watertight|fidelity)' failed"):
+        reconstruct_mesh(p)
+    res = reconstruct_mesh(p, ReconstructConfig(checks=CheckConfig(raise_on_failure=False)))
+    assert "fidelity" in res.report["checks"]["failed"]
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (np.zeros((0, 3)), "empty"),
+        (np.full((500, 3), np.inf), "non-finite"),
+        (np.zeros((500, 2)), "shape"),
+        (np.zeros((50, 3)), "at least 100"),
+        ([[0, 0]], "shape"),
+    ],
+)
+def test_bad_clouds_raise_point_cloud_error(bad, match):
+    with pytest.raises(PointCloudError, match=match) as err:
+        reconstruct_mesh(bad)
+    assert str(err.value).startswith("points")
+
+
+def test_bad_min_points_setting():
+    p, _, _ = A.sphere(200)
+    with pytest.raises(PointCloudError, match="min_points"):
+        reconstruct_mesh(p, ReconstructConfig(min_points=5))
+
+
+def test_import_is_light():
+    code = ("import sys, paramcad.reconstruct as r; "
+            "print(any(m in sys.modules for m in ('torch', 'lagrange', 'build123d')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("shape", ["sphere", "torus", "shell"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_dense_clouds_25000_watertight(shape, seed):
+    gen = {"sphere": A.sphere, "torus": A.torus, "shell": A.box_shell}[shape]
+    p, _, dist = gen(25_000, seed=seed)
+    res = reconstruct_mesh(p)
+    assert res.report["checks"]["failed"] == []
+    limit = {"sphere": 0.03, "torus": 0.03, "shell": 0.2}[shape]
+    assert dist(res.vertices).mean() < limit
