@@ -7,7 +7,7 @@ Data flow: ``spec`` (parameters, labels, request) -> ``generate`` (diffusion)
 build123d, torch) are imported when first used, not by ``import paramcad``.
 """
 
-from paramcad import dataset
+from paramcad import dataset, metrics
 from paramcad.errors import (
     DatasetError,
     FileFormatError,
@@ -20,7 +20,9 @@ from paramcad.errors import (
     SpecError,
 )
 from paramcad.io import read_step, write_step
+from paramcad.measure import Measurement, MeasureConfig
 from paramcad.parts import FamilyPart, make_part, write_part_files
+from paramcad.reconstruct import MeshResult, ReconstructConfig, reconstruct_mesh
 from paramcad.spec import (
     CATEGORIES,
     LABEL_NAMES,
@@ -34,6 +36,24 @@ from paramcad.spec import (
 
 __version__ = "0.1.0"
 
+# Functions whose modules pull in torch or the CAD kernel: resolved on first use.
+_LAZY = {
+    "measure_solid": "paramcad.measure",
+    "measure_mesh": "paramcad.measure",
+    "measure_cloud": "paramcad.measure",
+    "measure_points": "paramcad.measure",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'paramcad' has no attribute {name!r}")
+
 __all__ = [
     "CATEGORIES",
     "DatasetError",
@@ -44,6 +64,9 @@ __all__ = [
     "LABELS",
     "LABEL_NAMES",
     "LabelError",
+    "MeasureConfig",
+    "Measurement",
+    "MeshResult",
     "PAPER_BOUNDS",
     "PARAMETER_NAMES",
     "ParamCadError",
@@ -51,11 +74,18 @@ __all__ = [
     "ParameterValueError",
     "ParameterVector",
     "PointCloudError",
+    "ReconstructConfig",
     "SpecError",
     "bounds_for",
     "dataset",
     "make_part",
+    "measure_cloud",
+    "measure_mesh",
+    "measure_points",
+    "measure_solid",
+    "metrics",
     "read_step",
+    "reconstruct_mesh",
     "write_part_files",
     "write_step",
 ]
