@@ -19,9 +19,18 @@ __all__ = [
     "PartFeatures",
     "Family",
     "param_range",
+    "ranges_of",
     "check_ranges",
     "sample_uniform",
+    "sample_constrained",
+    "blend_continuity",
+    "G2_SETBACK",
 ]
+
+# Setback of a curvature-continuous (G2) corner blend, in units of its nominal
+# radius times tan(turn / 2): the quintic blend of generators._cad then has, at
+# a 90 degree corner, a smallest radius of curvature equal to the nominal one.
+G2_SETBACK = 1.0 / 0.7427
 
 InterfaceKind = Literal["mounting_face", "hole_axis", "mating_plane", "shaft_axis"]
 
@@ -70,6 +79,36 @@ def sample_uniform(params_type: type, rng: np.random.Generator, **fixed: Any) ->
         else:
             out[name] = float(rng.uniform(r.lower, r.upper))
     return out
+
+
+def sample_constrained(
+    params_type: type,
+    rng: np.random.Generator,
+    repair: Callable[[dict[str, Any]], dict[str, Any] | None],
+    max_draws: int = 500,
+) -> Any:
+    """Uniform draws passed through ``repair`` until one is admissible.
+
+    ``repair`` enforces the derived constraints of a family on a draw of
+    ``sample_uniform`` (clamping inside the ranges), or returns None to reject
+    it; the first accepted draw is returned as ``params_type``. Deterministic
+    given the rng state; raises ParameterValueError after ``max_draws`` rejections.
+    """
+    from paramcad.errors import ParameterValueError
+
+    for _ in range(max_draws):
+        values = repair(sample_uniform(params_type, rng))
+        if values is not None:
+            params = params_type(**values)
+            check_ranges(params)
+            return params
+    raise ParameterValueError(f"no admissible {params_type.__name__} in {max_draws} draws")
+
+
+def blend_continuity(has_g1: bool, has_g2: bool) -> Literal["G0", "G1", "G2"]:
+    """Class of a part's blends: G1 if any is a tangent arc or fillet, G2 if
+    all are curvature-continuous (G2 blends, splines), G0 if it has none."""
+    return "G1" if has_g1 else "G2" if has_g2 else "G0"
 
 
 @dataclass(frozen=True)
