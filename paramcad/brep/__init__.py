@@ -1,0 +1,227 @@
+"""Mesh -> B-Rep: a closed triangle mesh becomes a valid OCCT solid within 0.05 mm.
+
+Paper, sec. II.E.1: segmented NURBS fitting with a Hausdorff distance below
+0.05 mm and 100 to 500 patches adapted to the model's complexity.
+
+Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
+
+1. ``mesh``     validate the mesh (closed, manifold, oriented outward, finite);
+2. ``segment``  planes and cylinders by RANSAC (:mod:`paramcad.primitives`),
+                the rest free-form; geodesic k-means into disc-shaped patches;
+                borders = chains of mesh edges between corners;
+3. ``fit``      every border curve fitted ONCE and shared by its two faces
+                (one TopoDS_Edge on shared TopoDS_Vertex objects); planes and
+                cylinders exact, other patches bicubic B-spline height fields;
+                the shell is closed by construction (no sewing);
+4. ``check``    BRepCheck, closedness, volume and area, two-sided distances;
+                patches over the tolerance are split (or turned from analytic
+                into free-form) and refitted, at most ``max_rounds`` times.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from paramcad.brep.check import (
+    BRepReport,
+    DeviationStats,
+    StageSeconds,
+    brep_to_mesh,
+    deviation_stats,
+    mesh_to_brep,
+    topology_status,
+    volume_area,
+)
+from paramcad.brep.config import DEFAULT_BREP_CONFIG, BRepConfig
+from paramcad.brep.fit import BuiltSolid, Geometry, build_solid, fit_geometry
+from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
+from paramcad.brep.segment import Segmentation, refine_segmentation, segment
+from paramcad.errors import GeometryError
+
+__all__ = [
+    "BRepConfig",
+    "DEFAULT_BREP_CONFIG",
+    "BRepResult",
+    "BRepReport",
+    "DeviationStats",
+    "StageSeconds",
+    "Segmentation",
+    "fit_brep",
+    "check_closed_mesh",
+    "refine_longest_edges",
+]
+
+
+@dataclass(frozen=True)
+class BRepResult:
+    """What :func:`fit_brep` returns.
+
+    solid : OCP ``TopoDS_Solid``. report : :class:`BRepReport`.
+    segmentation : the final patches (``labels`` maps every mesh face to its
+    patch; patch i is ``faces[i]``). faces : the ``TopoDS_Face`` of every
+    patch, in patch order. kinds : "plane", "cylinder" or "bspline" per patch.
+    """
+
+    solid: Any
+    report: BRepReport
+    segmentation: Segmentation = field(repr=False)
+    faces: tuple[Any, ...] = field(repr=False)
+    kinds: tuple[str, ...] = field(repr=False)
+
+
+def _invalid_faces(built: BuiltSolid) -> list[int]:
+    from OCP.BRepCheck import BRepCheck_Analyzer
+
+    return [p for p, f in enumerate(built.faces) if not BRepCheck_Analyzer(f).IsValid()]
+
+
+def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG) -> BRepResult:
+    """Fit a valid closed B-Rep solid to a closed, manifold, outward triangle mesh.
+
+    vertices : (V, 3) float, mm; faces : (F, 3) int.
+    Raises GeometryError naming the failed check when the mesh is empty,
+    non-finite, open, non-manifold, inconsistently oriented or inside out.
+    The result is returned even where the tolerance is missed; read
+    ``result.report.met`` and its figures.
+    """
+    t_start = time.perf_counter()
+    v, f = check_closed_mesh(vertices, faces)
+    topo = mesh_topology(v, f)
+    t_validate = time.perf_counter() - t_start
+    sec = {"segment": 0.0, "fit": 0.0, "assemble": 0.0, "check": 0.0}
+
+    t = time.perf_counter()
+    seg = segment(topo, config)
+    sec["segment"] += time.perf_counter() - t
+    tol = config.tolerance
+    rounds = 0
+    geo: Geometry | None = None
+    built: BuiltSolid | None = None
+    m2b = b2m = None
+    n_exact = 0
+    levels: dict[int, int] = {}  # border -> escalation level, for this segmentation
+    worst_prev = np.inf  # largest patch bound before the last split round
+
+    def refined(patches: np.ndarray, split_analytic: bool = False) -> Segmentation | None:
+        """A refined segmentation, or None when no round is left or the count would pass the maximum."""
+        nonlocal rounds
+        if rounds >= config.max_rounds or seg.n_patches >= config.max_patches:
+            return None
+        t0 = time.perf_counter()
+        new = _refine(topo, seg, patches, config, split_analytic)
+        sec["segment"] += time.perf_counter() - t0
+        if new is seg or new.n_patches > config.max_patches:
+            return None
+        rounds += 1
+        return new
+
+    while True:
+        t = time.perf_counter()
+        geo = fit_geometry(topo, seg, config, edge_levels=levels)
+        sec["fit"] += time.perf_counter() - t
+        bounds = geo.bounds
+        over = np.flatnonzero(bounds > tol)
+        worst = float(bounds[np.isfinite(bounds)].max(initial=0.0))
+        # a split round that did not lower the worst bound by 5 % is not repeated
+        # (noise, not shape, is what is left)
+        if len(over) and worst < 0.95 * worst_prev:
+            new = refined(over)
+            if new is not None:
+                seg, levels, worst_prev = new, {}, worst
+                continue
+        t = time.perf_counter()
+        built = build_solid(seg, geo)
+        bad_faces = _invalid_faces(built)
+        sec["assemble"] += time.perf_counter() - t
+        if bad_faces:
+            new = refined(np.array(bad_faces), split_analytic=True)
+            if new is not None:
+                seg, levels = new, {}
+                continue
+        t = time.perf_counter()
+        d_m2b, per_m2b, n_exact = mesh_to_brep(topo, seg, geo, built.surfaces, tol)
+        areas = np.bincount(seg.labels, weights=topo.areas, minlength=seg.n_patches)
+        d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples)
+        sec["check"] += time.perf_counter() - t
+        m2b, b2m = (d_m2b, per_m2b), (d_b2m, per_b2m)
+        # faces over the tolerance whose own bound was fine: split / make free-form
+        over = np.flatnonzero((np.maximum(per_m2b, per_b2m) > tol) & (bounds <= tol))
+        if len(over):
+            new = refined(over)
+            if new is not None:
+                seg, levels = new, {}
+                continue
+        # edges off the mesh: same patches, tighter curves (then the chain itself)
+        edges = [int(b) for b in np.flatnonzero(per_edge > tol) if levels.get(int(b), 0) < 2]
+        if edges and rounds < config.max_rounds:
+            rounds += 1
+            for b in edges:
+                levels[b] = levels.get(b, 0) + 1
+            continue
+        break
+    assert geo is not None and built is not None and m2b is not None and b2m is not None
+    t = time.perf_counter()
+    valid, n_solids, n_shells, n_free, closed = topology_status(built.solid)
+    vol_b, area_b = volume_area(built.solid)
+    vol_m, area_m = mesh_volume_area(topo.vertices, topo.faces)
+    sec["check"] += time.perf_counter() - t
+    kinds = tuple(seg.kind(p) for p in range(seg.n_patches))
+    per = np.maximum(m2b[1], b2m[1])
+    edges_over = int((per_edge > tol).sum())
+    report = BRepReport(
+        n_patches=seg.n_patches,
+        n_planes=kinds.count("plane"),
+        n_cylinders=kinds.count("cylinder"),
+        n_bspline=kinds.count("bspline"),
+        n_edges=len(built.edges),
+        n_vertices=len(geo.corner_points),
+        rounds=rounds,
+        valid=valid,
+        n_solids=n_solids,
+        n_shells=n_shells,
+        n_free_edges=n_free,
+        closed=closed,
+        volume_mesh=vol_m,
+        volume_brep=vol_b,
+        volume_error=vol_b / vol_m - 1.0,
+        area_mesh=area_m,
+        area_brep=area_b,
+        area_error=area_b / area_m - 1.0,
+        mesh_to_brep=deviation_stats(m2b[0], n_exact),
+        brep_to_mesh=deviation_stats(b2m[0], len(b2m[0])),
+        hausdorff=float(max(m2b[0].max(), b2m[0].max())),
+        max_edge_tolerance=built.max_edge_tolerance,
+        patches_over_tolerance=int((per > tol).sum()),
+        edges_over_tolerance=edges_over,
+        tolerance=tol,
+        size_tolerance=config.size_tolerance,
+        seconds=StageSeconds(
+            validate=t_validate,
+            segment=sec["segment"],
+            fit=sec["fit"],
+            assemble=sec["assemble"],
+            check=sec["check"],
+            total=time.perf_counter() - t_start,
+        ),
+    )
+    return BRepResult(built.solid, report, seg, built.faces, kinds)
+
+
+def _refine(
+    topo: Any, seg: Segmentation, patches: np.ndarray, config: BRepConfig, split_analytic: bool = False
+) -> Segmentation:
+    """Split the free-form patches among ``patches`` and turn analytic ones free-form
+    (or split them too, with ``split_analytic``). Returns ``seg`` itself when the
+    refined patches cannot all be made discs."""
+    analytic = np.array([p for p in patches if seg.patch_primitive[p] >= 0], dtype=np.int64)
+    free = np.array([p for p in patches if seg.patch_primitive[p] < 0], dtype=np.int64)
+    try:
+        if split_analytic:
+            return refine_segmentation(topo, seg, config, split=patches)
+        return refine_segmentation(topo, seg, config, split=free, demote=analytic)
+    except GeometryError:
+        return seg

@@ -1,0 +1,116 @@
+"""Settings of the mesh -> B-Rep stage (one frozen dataclass, the paper's defaults)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+__all__ = ["BRepConfig", "DEFAULT_BREP_CONFIG"]
+
+
+@dataclass(frozen=True)
+class BRepConfig:
+    """Settings of :func:`paramcad.brep.fit_brep`. Lengths in mm, angles in degrees.
+
+    Paper (sec. II.E.1): Hausdorff distance B-Rep <-> mesh below 0.05 mm, 100
+    to 500 patches adjusted to the model's complexity. Degree cap 3: higher
+    degrees follow noise (../shared/notes/dependencies.md).
+
+    tolerance : two-sided Hausdorff target, mm.
+    size_tolerance : largest relative volume and area error for ``report.met``.
+    min_patches, max_patches : patch count range; patch_margin : the first
+        segmentation aims at ``min_patches * (1 + patch_margin)`` or what the
+        curvature needs, whichever is larger.
+    degree_cap : highest B-spline degree of curves and surfaces.
+    detect_analytic : detect planes and cylinders (exact analytic faces).
+    primitive_distance : RANSAC inlier band, mm (None: 0.6 * tolerance).
+    primitive_angle_deg : RANSAC normal threshold.
+    grow_angle_deg : normal threshold when a primitive region grows over
+        neighbouring faces (whose vertices lie within ``primitive_distance``).
+    analytic_fraction : every vertex of an analytic region lies within
+        ``analytic_fraction * tolerance`` of its primitive.
+    min_primitive_fraction : least area of a primitive region, fraction of the mesh area.
+    cylinder_min_axial_ratio, cylinder_min_span_deg : a cylinder region must be
+        at least this long (times its radius) and span this angle (else it is a
+        band of some other surface that happens to fit).
+    max_cylinder_radius_ratio : largest cylinder radius, times the bounding-box diagonal.
+    max_patch_normal_deg : largest angle between a face normal of a free-form
+        patch and the patch's mean normal (each patch is a height field over
+        its mean plane).
+    crease_weight : geodesic k-means edge length factor ``1 + crease_weight (1 - cos)``.
+    lloyd_iterations : geodesic Lloyd iterations of the k-means segmentation.
+    min_patch_faces : smaller patches are merged into a neighbour.
+    surface_grids : pole counts per direction tried for a free-form patch, in order.
+    surface_smoothing : weight of the second-difference penalty on the pole net.
+    boundary_weight : weight of the shared border curves in a patch's surface fit.
+    accept_fraction : a fit is accepted when its bound is <= accept_fraction * tolerance.
+    curve_pole_spacing : border curves get about one pole per this length.
+    max_rounds : split-and-refit rounds for patches that miss the tolerance.
+    check_samples : about this many points are sampled on the B-Rep faces for
+        the B-Rep -> mesh distance.
+    seed : RANSAC seed (the result is deterministic for a given seed).
+    """
+
+    tolerance: float = 0.05
+    size_tolerance: float = 0.005
+    min_patches: int = 100
+    max_patches: int = 500
+    patch_margin: float = 0.1
+    degree_cap: int = 3
+    detect_analytic: bool = True
+    primitive_distance: float | None = None
+    primitive_angle_deg: float = 4.0
+    grow_angle_deg: float = 10.0
+    analytic_fraction: float = 0.8
+    min_primitive_fraction: float = 0.002
+    cylinder_min_axial_ratio: float = 0.25
+    cylinder_min_span_deg: float = 15.0
+    max_cylinder_radius_ratio: float = 0.5
+    max_patch_normal_deg: float = 40.0
+    crease_weight: float = 10.0
+    lloyd_iterations: int = 4
+    min_patch_faces: int = 6
+    surface_grids: tuple[int, ...] = (4, 5, 6, 8, 10, 12)
+    surface_smoothing: float = 1e-6
+    boundary_weight: float = 10.0
+    accept_fraction: float = 0.8
+    curve_pole_spacing: float = 3.0
+    max_rounds: int = 4
+    check_samples: int = 40_000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        pos = ("tolerance", "size_tolerance", "patch_margin", "grow_angle_deg", "analytic_fraction", "max_patch_normal_deg",
+               "surface_smoothing", "boundary_weight", "accept_fraction", "curve_pole_spacing",
+               "cylinder_min_span_deg", "max_cylinder_radius_ratio", "primitive_angle_deg")
+        for name in pos:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value == value and 0 <= value < float("inf")):
+                raise ValueError(f"BRepConfig.{name} must be a finite number >= 0, got {value!r}")
+        if not self.tolerance > 0:
+            raise ValueError(f"BRepConfig.tolerance must be > 0 mm, got {self.tolerance!r}")
+        if not (1 <= self.min_patches <= self.max_patches):
+            raise ValueError(
+                f"BRepConfig: need 1 <= min_patches <= max_patches, got {self.min_patches}, {self.max_patches}"
+            )
+        if not (1 <= self.degree_cap <= 3):
+            raise ValueError(f"BRepConfig.degree_cap must be 1, 2 or 3, got {self.degree_cap!r}")
+        if not (0 < self.accept_fraction <= 1 and 0 < self.analytic_fraction <= 1):
+            raise ValueError("BRepConfig.accept_fraction and analytic_fraction must lie in (0, 1]")
+        if not self.surface_grids or min(self.surface_grids) < 2:
+            raise ValueError(f"BRepConfig.surface_grids must be pole counts >= 2, got {self.surface_grids!r}")
+        if not (0 < self.primitive_angle_deg < 90 and 0 < self.max_patch_normal_deg < 90):
+            raise ValueError("BRepConfig: angles must lie in (0, 90) degrees")
+        for name in ("max_rounds", "lloyd_iterations", "min_patch_faces", "check_samples"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"BRepConfig.{name} must be >= 0")
+
+    @property
+    def inlier_distance(self) -> float:
+        """RANSAC and region-growing distance band, mm."""
+        return 0.6 * self.tolerance if self.primitive_distance is None else float(self.primitive_distance)
+
+    def as_dict(self) -> dict[str, object]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+DEFAULT_BREP_CONFIG = BRepConfig()

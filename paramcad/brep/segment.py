@@ -1,0 +1,848 @@
+"""Segmentation of a closed triangle mesh into disc-shaped patches and their borders.
+
+Steps (:func:`segment`):
+
+1. Analytic regions. Planes and cylinders are detected by RANSAC on the face
+   centroids and normals (area weights, :func:`paramcad.primitives.detect_primitives`),
+   each reduced to its largest edge-connected part, grown over neighbouring
+   faces whose three vertices lie within the inlier band and whose normal is
+   within ``grow_angle_deg``, refitted by least squares (planes on the
+   triangles' surface samples, cylinders on the vertices, see
+   :func:`_refit_region`) and peeled until every triangle's 7 barycentric
+   points lie within ``analytic_fraction * tolerance``. Cylinder regions
+   shorter than ``cylinder_min_axial_ratio`` radii or spanning less than
+   ``cylinder_min_span_deg`` are dropped (a band of a sphere fits a cylinder
+   too). The rest of the mesh splits into its connected free-form regions.
+2. Patch budget, adapted to the model: a free-form region needs about
+   ``integral kappa^2 dA / (pi theta^2)`` patches for its normals to stay
+   within a cone of half-angle ``theta = max_patch_normal_deg / 2``; the total,
+   at least ``min_patches * (1 + patch_margin)``, is shared among the regions
+   in proportion to area (free-form area counts double).
+3. Geodesic k-means in every region (farthest-point seeds, Lloyd iterations)
+   over the face adjacency graph; an edge costs the centroid distance times
+   ``1 + crease_weight (1 - n_i . n_j)``, so cells avoid straddling creases.
+4. Validity: borders are smoothed (a face joins the patch that holds two of
+   its three neighbours, within one primitive), every patch is split into
+   its connected parts, patches under
+   ``min_patch_faces`` are merged into a neighbour, and patches that are not
+   topological discs (Euler characteristic 1, one boundary loop, no pinched
+   vertex), free-form patches whose normals leave the cone of
+   ``max_patch_normal_deg`` around their mean (not a height field over their
+   mean plane) and cylinder patches that wrap all around the axis are split
+   in two by geodesic 2-means, until none is left.
+5. Borders (:func:`extract_borders`): corners are the vertices where three or
+   more patches meet; a border is a chain of mesh edges between two corners
+   with one patch on each side.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from paramcad.brep.config import BRepConfig
+from paramcad.brep.mesh import MeshTopology
+from paramcad.errors import GeometryError
+from paramcad.primitives import Cylinder, Plane, detect_primitives, fit_cylinder, fit_plane
+
+__all__ = ["Border", "Segmentation", "segment", "refine_segmentation", "extract_borders", "patch_is_disc"]
+
+
+@dataclass(frozen=True)
+class Border:
+    """A chain of mesh edges between two corners.
+
+    vertices : (n,) int, n >= 2, mesh vertex ids from one corner to the other.
+    left : the patch containing the half-edges ``vertices[i] -> vertices[i+1]``
+        (on the left of the chain seen from outside); right : the other patch.
+    """
+
+    vertices: np.ndarray = field(repr=False)
+    left: int
+    right: int
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Patches of a mesh and their borders.
+
+    labels : (F,) int, patch of every face.
+    patch_primitive : (P,) int, index into ``primitives`` or -1 (free-form).
+    primitives : the planes and cylinders of the analytic regions.
+    corners : (C,) int, vertex ids where >= 3 patches meet.
+    borders : the border chains; loops : per patch, its boundary loop as
+        ``(border id, forward)`` in the loop's order (counter-clockwise seen
+        from outside); ``forward`` says whether the loop runs along the border's
+        vertex order.
+    """
+
+    labels: np.ndarray = field(repr=False)
+    patch_primitive: np.ndarray = field(repr=False)
+    primitives: tuple[Plane | Cylinder, ...]
+    corners: np.ndarray = field(repr=False)
+    borders: tuple[Border, ...] = field(repr=False)
+    loops: tuple[tuple[tuple[int, bool], ...], ...] = field(repr=False)
+
+    @property
+    def n_patches(self) -> int:
+        return len(self.patch_primitive)
+
+    def kind(self, patch: int) -> str:
+        """"plane", "cylinder" or "bspline"."""
+        k = int(self.patch_primitive[patch])
+        if k < 0:
+            return "bspline"
+        return "plane" if isinstance(self.primitives[k], Plane) else "cylinder"
+
+    def patch_faces(self) -> list[np.ndarray]:
+        """Face ids of every patch."""
+        order = np.argsort(self.labels, kind="stable")
+        counts = np.bincount(self.labels, minlength=self.n_patches)
+        return np.split(order, np.cumsum(counts)[:-1])
+
+
+# --------------------------------------------------------------- face graph
+
+
+def _edge_weights(topo: MeshTopology, config: BRepConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    f = np.repeat(np.arange(len(topo.faces)), 3)
+    g = topo.twin_face.reshape(-1)
+    d = np.linalg.norm(topo.centroids[f] - topo.centroids[g], axis=1)
+    cos = np.einsum("ij,ij->i", topo.normals[f], topo.normals[g])
+    w = d * (1.0 + config.crease_weight * (1.0 - cos)) + 1e-9
+    return f, g, w
+
+
+def _graph(n: int, f: np.ndarray, g: np.ndarray, w: np.ndarray, mask: np.ndarray) -> csr_matrix:
+    return coo_matrix((w[mask], (f[mask], g[mask])), shape=(n, n)).tocsr()
+
+
+def _components(topo: MeshTopology, labels: np.ndarray) -> np.ndarray:
+    """Component id of every face, components of same-label faces."""
+    n = len(topo.faces)
+    f = np.repeat(np.arange(n), 3)
+    g = topo.twin_face.reshape(-1)
+    m = labels[f] == labels[g]
+    graph = coo_matrix((np.ones(int(m.sum())), (f[m], g[m])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _relabel(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Compact labels 0..P-1 in order of first face; returns (labels, old label of each new one)."""
+    uniq, first, inv = np.unique(labels, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty(len(uniq), dtype=np.int64)
+    rank[order] = np.arange(len(uniq))
+    return rank[inv], uniq[order]
+
+
+# --------------------------------------------------------- analytic regions
+
+
+def _vertex_areas(topo: MeshTopology) -> np.ndarray:
+    va = np.zeros(len(topo.vertices))
+    np.add.at(va, topo.faces.reshape(-1), np.repeat(topo.areas / 3.0, 3))
+    return va
+
+
+def _model_distance(model: Plane | Cylinder, pts: np.ndarray) -> np.ndarray:
+    return np.abs(model.signed_distance(pts))
+
+
+def _model_cos(model: Plane | Cylinder, pts: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+    return np.abs(np.einsum("ij,ij->i", model.normal_at(pts), nrm))
+
+
+_BARY = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0], [0, 0.5, 0.5], [0.5, 0, 0.5], [1 / 3, 1 / 3, 1 / 3]])
+
+
+def _samples(topo: MeshTopology, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """7 barycentric points per triangle (vertices, edge midpoints, centroid) and area weights."""
+    tri = topo.vertices[topo.faces[faces]]
+    pts = np.einsum("sj,kjd->ksd", _BARY, tri).reshape(-1, 3)
+    return pts, np.repeat(topo.areas[faces] / 7.0, 7)
+
+
+def _refit_region(model: Plane | Cylinder, topo: MeshTopology, faces: np.ndarray, va: np.ndarray) -> Plane | Cylinder:
+    """Least-squares refit of a primitive on its region.
+
+    Planes on the 7 surface samples of every triangle (area weights).
+    Cylinders on the region's vertices (vertex-area weights): a tessellation's
+    vertices lie on the true surface and its facets inside a convex one, so
+    fitting the facets would shrink the radius by part of their depth and
+    break the tangency with neighbouring planes (fillets), leaving gaps at
+    the shared edges. The facets' depth then shows in the deviation.
+    """
+    if isinstance(model, Plane):
+        pts, w = _samples(topo, faces)
+        pl = fit_plane(pts, w)
+        return pl if pl.normal @ model.normal >= 0 else Plane(-pl.normal, -pl.offset)
+    verts = np.unique(topo.faces[faces].reshape(-1))
+    try:
+        return fit_cylinder(topo.vertices[verts], weights=va[verts], initial=model)
+    except Exception:  # degenerate region: keep the RANSAC model
+        return model
+
+
+def _max_sample_distance(model: Plane | Cylinder, topo: MeshTopology, faces: np.ndarray) -> np.ndarray:
+    """Largest distance of each face's 7 samples to the model, (len(faces),)."""
+    pts, _ = _samples(topo, faces)
+    return _model_distance(model, pts).reshape(-1, 7).max(axis=1)
+
+
+def _cylinder_extent_ok(model: Cylinder, pts: np.ndarray, config: BRepConfig) -> bool:
+    t, _, radial = model.radial(pts)
+    if t.max() - t.min() < config.cylinder_min_axial_ratio * model.radius:
+        return False
+    e1 = radial[0]
+    e2 = np.cross(model.direction, e1)
+    ang = np.sort(np.arctan2(radial @ e2, radial @ e1))
+    gaps = np.diff(np.concatenate([ang, [ang[0] + 2 * np.pi]]))
+    span = 2 * np.pi - gaps.max()
+    return bool(np.degrees(span) >= config.cylinder_min_span_deg)
+
+
+def _analytic_regions(
+    topo: MeshTopology, config: BRepConfig
+) -> tuple[np.ndarray, list[Plane | Cylinder]]:
+    """region (F,) int: primitive index or -1; and the primitives."""
+    n = len(topo.faces)
+    region = np.full(n, -1, dtype=np.int64)
+    if not config.detect_analytic:
+        return region, []
+    total = float(topo.areas.sum())
+    f_all = np.repeat(np.arange(n), 3)
+    g_all = topo.twin_face.reshape(-1)
+    full = coo_matrix((np.ones(len(f_all)), (f_all, g_all)), shape=(n, n)).tocsr()
+
+    def largest_component(idx: np.ndarray) -> np.ndarray:
+        sub = full[idx][:, idx]
+        _, comp = connected_components(sub, directed=False)
+        area = np.bincount(comp, weights=topo.areas[idx])
+        return idx[comp == int(np.argmax(area))]
+
+    lo, hi = topo.vertices.min(axis=0), topo.vertices.max(axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    dist_thr = config.inlier_distance
+
+    def accept(model: Plane | Cylinder, idx: np.ndarray) -> bool:
+        if isinstance(model, Plane):
+            return True
+        verts = np.unique(topo.faces[idx].reshape(-1))
+        return _cylinder_extent_ok(model, topo.vertices[verts], config)
+
+    dets = detect_primitives(
+        topo.centroids,
+        topo.normals,
+        weights=topo.areas,
+        distance_threshold=dist_thr,
+        angle_threshold_deg=config.primitive_angle_deg,
+        min_support=config.min_primitive_fraction * total,
+        radius_range=(3.0 * topo.mean_edge_length, config.max_cylinder_radius_ratio * diag),
+        component=largest_component,
+        accept=accept,
+        seed=config.seed,
+    )
+    va = _vertex_areas(topo)
+    cos_grow = np.cos(np.radians(config.grow_angle_deg))
+    max_dev = config.analytic_fraction * config.tolerance
+    models: list[Plane | Cylinder] = []
+    for det in dets:
+        faces = det.inliers[region[det.inliers] < 0]
+        if len(faces) == 0:
+            continue
+        model = _refit_region(det.model, topo, faces, va)
+        grow_thr, peel_thr = dist_thr, max_dev
+        member = np.zeros(n, dtype=bool)
+        member[faces] = True
+        for _ in range(3):  # grow, refit
+            while True:
+                cand = np.unique(topo.twin_face[member].reshape(-1))
+                cand = cand[~member[cand] & (region[cand] < 0)]
+                if len(cand) == 0:
+                    break
+                d = _model_distance(model, topo.vertices[topo.faces[cand]].reshape(-1, 3)).reshape(-1, 3).max(axis=1)
+                c = _model_cos(model, topo.centroids[cand], topo.normals[cand])
+                ok = cand[(d <= grow_thr) & (c >= cos_grow)]
+                if len(ok) == 0:
+                    break
+                member[ok] = True
+            model = _refit_region(model, topo, np.flatnonzero(member), va)
+        # peel faces with a vertex beyond the analytic tolerance, keep the largest part
+        for _ in range(5):
+            faces = np.flatnonzero(member)
+            bad = _max_sample_distance(model, topo, faces) > peel_thr
+            if not bad.any():
+                break
+            member[faces[bad]] = False
+            if not member.any():
+                break
+            member[:] = False
+            member[largest_component(faces[~bad])] = True
+            model = _refit_region(model, topo, np.flatnonzero(member), va)
+        faces = np.flatnonzero(member)
+        if len(faces) < 3 * max(config.min_patch_faces, 1) or topo.areas[faces].sum() < config.min_primitive_fraction * total:
+            continue
+        if _max_sample_distance(model, topo, faces).max() > peel_thr:
+            continue
+        if isinstance(model, Cylinder):
+            verts = np.unique(topo.faces[faces].reshape(-1))
+            if not _cylinder_extent_ok(model, topo.vertices[verts], config):
+                continue
+        region[faces] = len(models)
+        models.append(model)
+    return region, models
+
+
+# ----------------------------------------------------------- geodesic k-means
+
+
+def _face_curvature(topo: MeshTopology) -> np.ndarray:
+    """Mean normal turning rate to the three neighbours, 1/mm."""
+    f = np.repeat(np.arange(len(topo.faces)), 3)
+    g = topo.twin_face.reshape(-1)
+    cos = np.clip(np.einsum("ij,ij->i", topo.normals[f], topo.normals[g]), -1.0, 1.0)
+    d = np.linalg.norm(topo.centroids[f] - topo.centroids[g], axis=1)
+    return (np.arccos(cos) / np.maximum(d, 1e-12)).reshape(-1, 3).mean(axis=1)
+
+
+def _kmeans(
+    topo: MeshTopology,
+    faces: np.ndarray,
+    group: np.ndarray,
+    k_of_group: dict[int, int],
+    config: BRepConfig,
+    weights: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> np.ndarray:
+    """Geodesic k-means cells of ``faces`` (each group separately), (len(faces),) cell ids."""
+    n = len(topo.faces)
+    local = np.full(n, -1, dtype=np.int64)
+    local[faces] = np.arange(len(faces))
+    gf = np.full(n, -2, dtype=np.int64)
+    gf[faces] = group
+    f, g, w = weights
+    m = (local[f] >= 0) & (gf[f] == gf[g])
+    graph = coo_matrix((w[m], (local[f[m]], local[g[m]])), shape=(len(faces), len(faces))).tocsr()
+    cen = topo.centroids[faces]
+    area = topo.areas[faces]
+    groups = np.unique(group)
+    # first seed: the face nearest the area-weighted centroid of its group
+    seeds: list[int] = []
+    want = {int(q): max(1, int(k_of_group.get(int(q), 1))) for q in groups}
+    for q in groups:
+        idx = np.flatnonzero(group == q)
+        c = (cen[idx] * area[idx, None]).sum(axis=0) / area[idx].sum()
+        seeds.append(int(idx[np.argmin(np.linalg.norm(cen[idx] - c, axis=1))]))
+    have = {int(q): 1 for q in groups}
+    dist = dijkstra(graph, indices=seeds, min_only=True)
+    while True:  # farthest-point seeding, all groups at once
+        new = []
+        for q in groups:
+            q = int(q)
+            if have[q] >= want[q]:
+                continue
+            idx = np.flatnonzero(group == q)
+            dq = dist[idx]
+            if not np.isfinite(dq).any() or dq.max() <= 0:
+                have[q] = want[q]
+                continue
+            dq = np.where(np.isfinite(dq), dq, -1.0)
+            new.append(int(idx[np.argmax(dq)]))
+            have[q] += 1
+        if not new:
+            break
+        seeds.extend(new)
+        dist = np.minimum(dist, dijkstra(graph, indices=new, min_only=True))
+    seeds_arr = np.array(seeds, dtype=np.int64)
+    cell = np.zeros(len(faces), dtype=np.int64)
+    for it in range(config.lloyd_iterations + 1):
+        dist, _, src = dijkstra(graph, indices=seeds_arr, min_only=True, return_predecessors=True)
+        unreached = src < 0
+        if unreached.any():  # a face cut off from every seed (should not happen): own cell
+            extra = np.flatnonzero(unreached)
+            seeds_arr = np.concatenate([seeds_arr, extra[:1]])
+            continue
+        pos = np.full(len(faces), -1, dtype=np.int64)
+        pos[seeds_arr] = np.arange(len(seeds_arr))
+        cell = pos[src]
+        if it == config.lloyd_iterations:
+            break
+        k = len(seeds_arr)
+        wsum = np.bincount(cell, weights=area, minlength=k)
+        cm = np.stack([np.bincount(cell, weights=area * cen[:, j], minlength=k) for j in range(3)], axis=1)
+        cm /= np.maximum(wsum, 1e-300)[:, None]
+        d2 = np.linalg.norm(cen - cm[cell], axis=1)
+        order = np.lexsort((d2, cell))
+        first = np.concatenate([[True], cell[order][1:] != cell[order][:-1]])
+        new_seeds = order[first]
+        seeds_arr = new_seeds[np.argsort(cell[new_seeds])]
+    return cell
+
+
+# ------------------------------------------------------------ patch checks
+
+
+def _patch_stats(topo: MeshTopology, labels: np.ndarray) -> dict[str, np.ndarray]:
+    """Per patch: faces, chi, boundary loops, pinched; vectorised over all patches."""
+    nf = len(topo.faces)
+    nv = len(topo.vertices)
+    p = int(labels.max()) + 1
+    fi = np.repeat(np.arange(nf), 3)
+    a = topo.faces.reshape(-1)
+    b = topo.faces[:, [1, 2, 0]].reshape(-1)
+    g = topo.twin_face.reshape(-1)
+    lab = labels[fi]
+    bnd = lab != labels[g]
+    n_f = np.bincount(labels, minlength=p)
+    n_b = np.bincount(lab[bnd], minlength=p)
+    n_e = (3 * n_f + n_b) // 2
+    pv = np.unique(lab * nv + a)
+    n_v = np.bincount(pv // nv, minlength=p)
+    chi = n_v - n_e + n_f
+    ba, bb, bl = a[bnd], b[bnd], lab[bnd]
+    key = bl * nv + ba
+    uk, cnt = np.unique(key, return_counts=True)
+    pinched = np.zeros(p, dtype=bool)
+    pinched[(uk[cnt > 1] // nv)] = True
+    # boundary loops: successor of (l, a -> b) is the boundary half-edge (l, b -> .)
+    order = np.argsort(key)
+    nxt_key = bl * nv + bb
+    pos = np.searchsorted(key[order], nxt_key)
+    pos = np.clip(pos, 0, len(order) - 1)
+    ok = key[order][pos] == nxt_key
+    hb = np.arange(len(key))
+    loops = np.zeros(p, dtype=np.int64)
+    if len(key):
+        gr = coo_matrix((np.ones(int(ok.sum())), (hb[ok], order[pos[ok]])), shape=(len(key), len(key)))
+        _, comp = connected_components(gr, directed=False)
+        pairs = np.unique(np.column_stack([bl, comp]), axis=0)
+        loops = np.bincount(pairs[:, 0], minlength=p)
+    return {"faces": n_f, "chi": chi, "loops": loops, "pinched": pinched, "boundary": n_b}
+
+
+def patch_is_disc(topo: MeshTopology, labels: np.ndarray) -> np.ndarray:
+    """(P,) bool: the patch is a topological disc (connected patches assumed)."""
+    s = _patch_stats(topo, labels)
+    return (s["chi"] == 1) & (s["loops"] == 1) & ~s["pinched"] & (s["boundary"] > 0)
+
+
+def _normal_spread_ok(topo: MeshTopology, labels: np.ndarray, p: int, config: BRepConfig) -> np.ndarray:
+    m = np.stack([np.bincount(labels, weights=topo.areas * topo.normals[:, j], minlength=p) for j in range(3)], axis=1)
+    m /= np.maximum(np.linalg.norm(m, axis=1), 1e-300)[:, None]
+    cos = np.einsum("ij,ij->i", topo.normals, m[labels])
+    worst = np.full(p, 1.0)
+    np.minimum.at(worst, labels, cos)
+    return worst >= np.cos(np.radians(config.max_patch_normal_deg))
+
+
+def _cylinder_span_ok(
+    topo: MeshTopology, faces: np.ndarray, model: Cylinder, min_gap_deg: float = 20.0
+) -> bool:
+    verts = np.unique(topo.faces[faces].reshape(-1))
+    _, _, radial = model.radial(topo.vertices[verts])
+    e1 = radial[0]
+    e2 = np.cross(model.direction, e1)
+    ang = np.sort(np.arctan2(radial @ e2, radial @ e1))
+    gaps = np.diff(np.concatenate([ang, [ang[0] + 2 * np.pi]]))
+    return bool(np.degrees(gaps.max()) >= min_gap_deg)
+
+
+# ------------------------------------------------------------ enforcement
+
+
+def _split_components(
+    topo: MeshTopology, labels: np.ndarray, prim: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    comp = _components(topo, labels)
+    new, old_comp = _relabel(comp)
+    # the primitive of a component is that of any of its faces
+    first_face = np.zeros(len(old_comp), dtype=np.int64)
+    first_face[new] = np.arange(len(labels))
+    return new, prim[labels[first_face]]
+
+
+def _merge_small(
+    topo: MeshTopology,
+    labels: np.ndarray,
+    prim: np.ndarray,
+    primitives: list[Plane | Cylinder],
+    config: BRepConfig,
+    force: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Merge patches under ``min_patch_faces`` (or flagged in ``force``) into a neighbour."""
+    p = len(prim)
+    n_f = np.bincount(labels, minlength=p)
+    small = n_f < config.min_patch_faces
+    if force is not None:
+        small |= force
+    if not small.any() or p < 2:
+        return labels, prim
+    fi = np.repeat(np.arange(len(labels)), 3)
+    la, lb = labels[fi], labels[topo.twin_face.reshape(-1)]
+    m = la != lb
+    pairs, cnt = np.unique(np.column_stack([la[m], lb[m]]), axis=0, return_counts=True)
+    target = np.arange(p)
+    tol = config.analytic_fraction * config.tolerance
+    for q in np.flatnonzero(small)[np.argsort(n_f[small])]:
+        rows = pairs[:, 0] == q
+        nb, c = pairs[rows, 1], cnt[rows]
+        if len(nb) == 0:
+            continue
+        score = c.astype(np.float64) + 1e-3 * n_f[nb] / max(n_f.max(), 1)
+        same = prim[nb] == prim[q]
+        free = prim[nb] < 0
+        if prim[q] >= 0 and same.any():
+            cand = same
+        elif free.any():
+            cand = free
+        else:
+            faces = np.flatnonzero(labels == q)
+            pts = topo.vertices[np.unique(topo.faces[faces].reshape(-1))]
+            cand = np.array([_model_distance(primitives[prim[r]], pts).max() <= tol for r in nb])
+            if not cand.any():
+                cand = np.ones(len(nb), dtype=bool)
+        ok = cand & ~small[nb]
+        if not ok.any():
+            ok = cand
+        r = int(nb[ok][np.argmax(score[ok])])
+        target[q] = r
+    # resolve chains q -> r -> s
+    for _ in range(p):
+        nxt = target[target]
+        if np.array_equal(nxt, target):
+            break
+        target = nxt
+    merged = target[labels]
+    # a patch merged into another takes its kind; a free-form target stays free-form
+    new, old = _relabel(merged)
+    return new, prim[old]
+
+
+def _split_patches(
+    topo: MeshTopology,
+    labels: np.ndarray,
+    prim: np.ndarray,
+    which: np.ndarray,
+    config: BRepConfig,
+    weights: tuple[np.ndarray, np.ndarray, np.ndarray],
+    k: int = 2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Split the patches in ``which`` into ``k`` geodesic k-means cells each."""
+    if len(which) == 0:
+        return labels, prim
+    sel = np.isin(labels, which)
+    faces = np.flatnonzero(sel)
+    cell = _kmeans(topo, faces, labels[faces], {int(q): k for q in which}, config, weights)
+    new = labels.copy()
+    base = int(labels.max()) + 1
+    new[faces] = base + cell
+    prim_new = np.concatenate([prim, np.zeros(int(cell.max()) + 1, dtype=np.int64)])
+    prim_new[base + cell] = prim[labels[faces]]
+    new, old = _relabel(new)
+    return new, prim_new[old]
+
+
+def _smooth_borders(
+    topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, iterations: int = 3
+) -> np.ndarray:
+    """Move a face to the patch that holds two of its three neighbours.
+
+    Only between patches of the same primitive (or both free-form), so a
+    border on an analytic region does not move off it. Removes the teeth of
+    a border that follows mesh edges; run before :func:`_enforce`.
+    """
+    labels = labels.copy()
+    for _ in range(iterations):
+        nb = labels[topo.twin_face]  # (F, 3)
+        own = labels
+        cand = np.where(nb[:, 0] == nb[:, 1], nb[:, 0], np.where(nb[:, 1] == nb[:, 2], nb[:, 1], np.where(nb[:, 0] == nb[:, 2], nb[:, 0], own)))
+        move = (cand != own) & (prim[cand] == prim[own])
+        if not move.any():
+            break
+        labels[move] = cand[move]
+    return labels
+
+
+def _enforce(
+    topo: MeshTopology,
+    labels: np.ndarray,
+    prim: np.ndarray,
+    primitives: list[Plane | Cylinder],
+    config: BRepConfig,
+    weights: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    tries: dict[tuple[int, int], int] = {}  # (first face, size) of a patch -> failed splits
+    for _ in range(40):
+        labels, prim = _split_components(topo, labels, prim)
+        labels, prim = _merge_small(topo, labels, prim, primitives, config)
+        labels, prim = _split_components(topo, labels, prim)
+        p = len(prim)
+        disc = patch_is_disc(topo, labels)
+        spread = _normal_spread_ok(topo, labels, p, config)
+        n_f = np.bincount(labels, minlength=p)
+        first = np.full(p, len(labels))
+        np.minimum.at(first, labels, np.arange(len(labels)))
+        # a disc that keeps coming back from its splits (a noisy sliver's normal)
+        # is accepted as it is: the height-field condition is soft, discs are not
+        hopeless = np.array([tries.get((int(first[q]), int(n_f[q])), 0) >= 3 for q in range(p)])
+        ok = disc & (spread | (prim >= 0) | hopeless)
+        bad = np.flatnonzero(~ok)
+        cyl = [q for q in range(p) if prim[q] >= 0 and isinstance(primitives[prim[q]], Cylinder) and ok[q]]
+        if cyl:
+            faces_of = np.split(np.argsort(labels, kind="stable"), np.cumsum(n_f)[:-1])
+            wrap = [q for q in cyl if not _cylinder_span_ok(topo, faces_of[q], primitives[prim[q]])]
+            bad = np.union1d(bad, np.array(wrap, dtype=np.int64))
+        if len(bad) == 0:
+            return labels, prim
+        for q in bad:
+            key = (int(first[q]), int(n_f[q]))
+            tries[key] = tries.get(key, 0) + 1
+        tiny = bad[n_f[bad] < 2 * config.min_patch_faces]
+        big = bad[n_f[bad] >= 2 * config.min_patch_faces]
+        if len(tiny):
+            force = np.zeros(p, dtype=bool)
+            force[tiny] = True
+            labels, prim = _merge_small(topo, labels, prim, primitives, config, force)
+            if len(big):  # labels changed: recompute next round
+                continue
+        if len(big):
+            labels, prim = _split_patches(topo, labels, prim, big, config, weights)
+    raise GeometryError("segmentation: could not make every patch a disc in 40 rounds")
+
+
+def _ensure_count(
+    topo: MeshTopology,
+    labels: np.ndarray,
+    prim: np.ndarray,
+    primitives: list[Plane | Cylinder],
+    config: BRepConfig,
+    weights: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Split the largest patches until at least ``min_patches`` exist."""
+    for _ in range(20):
+        p = len(prim)
+        if p >= config.min_patches:
+            break
+        area = np.bincount(labels, weights=topo.areas, minlength=p)
+        nsplit = min(config.min_patches - p, p)
+        which = np.argsort(-area)[:nsplit]
+        labels, prim = _split_patches(topo, labels, prim, which, config, weights)
+        labels, prim = _enforce(topo, labels, prim, primitives, config, weights)
+    return labels, prim
+
+
+# ----------------------------------------------------------------- borders
+
+
+def extract_borders(
+    topo: MeshTopology, labels: np.ndarray
+) -> tuple[np.ndarray, tuple[Border, ...], tuple[tuple[tuple[int, bool], ...], ...]]:
+    """Corners, border chains and patch loops of a segmentation into discs.
+
+    Every patch must be a disc (see :func:`patch_is_disc`). Loops without a
+    corner, and borders whose two ends are one corner, get extra corners so
+    that every border joins two distinct corners.
+    """
+    nf = len(topo.faces)
+    nv = len(topo.vertices)
+    p = int(labels.max()) + 1
+    fi = np.repeat(np.arange(nf), 3)
+    a = topo.faces.reshape(-1)
+    b = topo.faces[:, [1, 2, 0]].reshape(-1)
+    g = topo.twin_face.reshape(-1)
+    eid = topo.face_edges.reshape(-1)
+    lab = labels[fi]
+    rlab = labels[g]
+    bnd = np.flatnonzero(lab != rlab)
+    pv = np.unique(a * (p + 1) + lab)  # (vertex, label) pairs
+    count = np.bincount(pv // (p + 1), minlength=nv)
+    corner = count >= 3
+    # successor of boundary half-edge (l, a->b): (l, b->.)
+    key = lab[bnd] * nv + a[bnd]
+    order = np.argsort(key)
+    skey = key[order]
+
+    def successor(h: int) -> int:
+        k = lab[h] * nv + b[h]
+        i = int(np.searchsorted(skey, k))
+        if i >= len(skey) or skey[i] != k:
+            raise GeometryError(f"segmentation: patch {lab[h]} has an open boundary at vertex {b[h]}")
+        return int(bnd[order[i]])
+
+    for _attempt in range(3):
+        seen = np.zeros(len(a), dtype=bool)
+        loops_he: list[list[int]] = [[] for _ in range(p)]
+        added = False
+        for h0 in bnd:
+            if seen[h0]:
+                continue
+            loop = [int(h0)]
+            seen[h0] = True
+            h = successor(int(h0))
+            while h != h0:
+                loop.append(h)
+                seen[h] = True
+                h = successor(h)
+                if len(loop) > len(bnd):
+                    raise GeometryError("segmentation: a boundary loop does not close")
+            q = int(lab[h0])
+            if loops_he[q]:
+                raise GeometryError(f"segmentation: patch {q} has more than one boundary loop (not a disc)")
+            loops_he[q] = loop
+        # extra corners: loops with < 2 corners, segments that return to their start
+        for q in range(p):
+            loop = loops_he[q]
+            starts = a[loop]
+            ci = np.flatnonzero(corner[starts])
+            if len(ci) == 0:
+                corner[starts[0]] = True
+                corner[starts[len(loop) // 2]] = True
+                added = True
+            elif len(ci) == 1:
+                corner[starts[(ci[0] + len(loop) // 2) % len(loop)]] = True
+                added = True
+        if not added:
+            break
+    # split loops at corners into segments; deduplicate by their smallest edge id
+    borders: list[Border] = []
+    key_of: dict[int, int] = {}
+    loops: list[tuple[tuple[int, bool], ...]] = []
+    for q in range(p):
+        loop = loops_he[q]
+        starts = a[loop]
+        ci = np.flatnonzero(corner[starts])
+        loop = loop[ci[0]:] + loop[: ci[0]]
+        starts = a[loop]
+        cuts = np.flatnonzero(corner[starts])
+        cuts = np.append(cuts, len(loop))
+        entry: list[tuple[int, bool]] = []
+        for s, e in zip(cuts[:-1], cuts[1:]):
+            seg = loop[s:e]
+            r = set(rlab[seg].tolist())
+            if len(r) != 1:
+                raise GeometryError(f"segmentation: a border of patch {q} changes neighbour without a corner")
+            k = int(eid[seg].min())
+            if k in key_of:
+                entry.append((key_of[k], False))
+            else:
+                verts = np.append(a[seg], b[seg[-1]])
+                key_of[k] = len(borders)
+                borders.append(Border(vertices=verts, left=q, right=int(r.pop())))
+                entry.append((key_of[k], True))
+        loops.append(tuple(entry))
+    for bd in borders:
+        if bd.vertices[0] == bd.vertices[-1]:
+            raise GeometryError("segmentation: a border starts and ends at the same corner")
+    return np.flatnonzero(corner), tuple(borders), tuple(loops)
+
+
+# -------------------------------------------------------------------- main
+
+
+def _allocate(
+    topo: MeshTopology, region: np.ndarray, kinds: np.ndarray, config: BRepConfig
+) -> dict[int, int]:
+    """Patches per region (see the module docstring, step 2)."""
+    r = int(region.max()) + 1
+    area = np.bincount(region, weights=topo.areas, minlength=r)
+    kappa = _face_curvature(topo)
+    theta = np.radians(config.max_patch_normal_deg) / 2.0
+    bend = np.bincount(region, weights=topo.areas * kappa**2, minlength=r)
+    need = np.where(kinds < 0, np.ceil(bend / (np.pi * theta**2)), 1.0).astype(np.int64)
+    need = np.maximum(need, 1)
+    target = max(int(np.ceil(config.min_patches * (1.0 + config.patch_margin))), int(need.sum()))
+    target = min(target, config.max_patches)
+    share = area * np.where(kinds < 0, 2.0, 1.0)
+    raw = target * share / share.sum()
+    k = np.maximum(need, np.floor(raw).astype(np.int64))
+    rest = target - int(k.sum())
+    if rest > 0:
+        frac = raw - np.floor(raw)
+        for i in np.argsort(-frac)[:rest]:
+            k[i] += 1
+    n_f = np.bincount(region, minlength=r)
+    k = np.minimum(k, np.maximum(n_f // max(config.min_patch_faces, 1), 1))
+    return {i: int(k[i]) for i in range(r)}
+
+
+def segment(topo: MeshTopology, config: BRepConfig) -> Segmentation:
+    """Segment a closed mesh into disc patches (module docstring, steps 1-5).
+
+    If the analytic regions break the mesh into more than ``max_patches``
+    pieces (on very noisy meshes the primitives fall apart into fragments)
+    or the patches cannot all be made discs, the mesh is segmented again
+    without analytic regions.
+    """
+    try:
+        seg = _segment(topo, config, config.detect_analytic)
+        if seg.n_patches <= config.max_patches or not config.detect_analytic:
+            return seg
+    except GeometryError:
+        if not config.detect_analytic:
+            raise
+    return _segment(topo, config, False)
+
+
+def _segment(topo: MeshTopology, config: BRepConfig, analytic: bool) -> Segmentation:
+    weights = _edge_weights(topo, config)
+    if analytic:
+        prim_region, primitives = _analytic_regions(topo, config)
+    else:
+        prim_region, primitives = np.full(len(topo.faces), -1, dtype=np.int64), []
+    # regions: analytic regions as found, free-form faces by connected component
+    n = len(topo.faces)
+    free = prim_region < 0
+    key = np.where(free, -1, prim_region)
+    comp = _components(topo, np.where(free, -1, prim_region))
+    region_key = np.where(free, len(primitives) + comp, key)
+    region, old = _relabel(region_key)
+    kinds = np.where(old < len(primitives), old, -1)
+    k_of = _allocate(topo, region, kinds, config)
+    cell = _kmeans(topo, np.arange(n), region, k_of, config, weights)
+    labels, old_cell = _relabel(cell)
+    first_face = np.zeros(len(old_cell), dtype=np.int64)
+    first_face[labels] = np.arange(n)
+    prim = kinds[region[first_face]].astype(np.int64)
+    labels = _smooth_borders(topo, labels, prim)
+    labels, prim = _enforce(topo, labels, prim, primitives, config, weights)
+    labels, prim = _ensure_count(topo, labels, prim, primitives, config, weights)
+    corners, borders, loops = extract_borders(topo, labels)
+    return Segmentation(labels, prim, tuple(primitives), corners, borders, loops)
+
+
+def refine_segmentation(
+    topo: MeshTopology,
+    seg: Segmentation,
+    config: BRepConfig,
+    split: np.ndarray | list[int] = (),
+    demote: np.ndarray | list[int] = (),
+) -> Segmentation:
+    """Split patches in two and/or turn analytic patches into free-form ones, then re-check.
+
+    Patches with fewer than ``2 * min_patch_faces`` faces are not split.
+    The patch count stays at or below ``max_patches`` (the largest of the
+    requested patches are split first).
+    """
+    weights = _edge_weights(topo, config)
+    labels = seg.labels.copy()
+    prim = seg.patch_primitive.copy()
+    primitives = list(seg.primitives)
+    demote = np.asarray(list(demote), dtype=np.int64)
+    if len(demote):
+        prim[demote] = -1
+    split = np.asarray(list(split), dtype=np.int64)
+    if len(split):
+        n_f = np.bincount(labels, minlength=len(prim))
+        split = split[n_f[split] >= 2 * config.min_patch_faces]
+        room = (config.max_patches - len(prim)) // 2  # leave room for the disc fixes
+        if len(split) > room:
+            area = np.bincount(labels, weights=topo.areas, minlength=len(prim))
+            split = split[np.argsort(-area[split])][: max(room, 0)]
+        labels, prim = _split_patches(topo, labels, prim, split, config, weights)
+    labels = _smooth_borders(topo, labels, prim)
+    labels, prim = _enforce(topo, labels, prim, primitives, config, weights)
+    corners, borders, loops = extract_borders(topo, labels)
+    return Segmentation(labels, prim, tuple(primitives), corners, borders, loops)

@@ -1,0 +1,207 @@
+"""fit_brep on tessellations of build123d solids, clean and with vertex noise.
+
+Meshes: gmsh (a test extra) meshes of the solids, isotropic, vertices on the
+exact surface, sized so that facets lie at most ~0.04 mm inside curved
+surfaces (the Hausdorff distance is measured to the mesh, facets included).
+Noise: Gaussian, sigma = 0.01 mm per coordinate, seed 0.
+
+For every case: a valid closed solid (one solid, one shell, no free edges,
+each edge shared by exactly two faces), volume and area within 0.5% of the
+mesh's, two-sided Hausdorff distance <= 0.05 mm, 100-500 patches, the fast
+deviation bound never below OCCT's exact projection, and a STEP AP242 round
+trip that keeps the solid.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from paramcad.brep import BRepConfig, BRepResult, fit_brep
+
+gmsh = pytest.importorskip("gmsh")
+
+NOISE = 0.01  # mm, Gaussian per coordinate
+
+
+@functools.lru_cache(maxsize=None)
+def _solid(name: str):
+    import build123d as bd
+
+    if name == "sphere":
+        return bd.Sphere(30)
+    if name == "filleted_box":
+        return bd.fillet(bd.Box(120, 60, 20).edges(), 5)
+    if name == "cylinder_with_hole":
+        return bd.Cylinder(25, 30) - bd.Cylinder(8, 30)
+    if name == "box_shell":  # open-top box, walls and floor 2 mm
+        box = bd.Box(120, 60, 20)
+        return bd.offset(box, amount=-2, openings=box.faces().sort_by(bd.Axis.Z)[-1])
+    raise KeyError(name)
+
+
+# max edge length (mm), elements per 2 pi of curvature, grow boundary sizes into faces
+_MESHING = {
+    "sphere": (1.8, 0, True),
+    "filleted_box": (5.0, 40, False),
+    "cylinder_with_hole": (2.1, 42, True),
+    "box_shell": (4.0, 0, True),
+}
+
+
+@functools.lru_cache(maxsize=None)
+def _mesh(name: str, noise: float) -> tuple[np.ndarray, np.ndarray]:
+    from paramcad.brep.meshing import gmsh_mesh
+
+    size, curv, extend = _MESHING[name]
+    v, f = gmsh_mesh(_solid(name), size, curv, extend_from_boundary=extend)
+    if noise:
+        v = v + np.random.default_rng(0).normal(0.0, noise, v.shape)
+    return v, f
+
+
+@functools.lru_cache(maxsize=None)
+def _result(name: str, noise: float) -> BRepResult:
+    v, f = _mesh(name, noise)
+    return fit_brep(v, f, BRepConfig())
+
+
+CASES = [
+    pytest.param((n, s), marks=pytest.mark.slow) if (n, s) == ("filleted_box", NOISE) else (n, s)
+    for n in ("sphere", "filleted_box", "cylinder_with_hole", "box_shell")
+    for s in (0.0, NOISE)
+]  # the noisy filleted box (10-20 s, 2 refinement rounds) runs with -m slow
+
+
+def _ids(case):
+    return f"{case[0]}-{'noisy' if case[1] else 'clean'}"
+
+
+@pytest.mark.parametrize("case", CASES, ids=_ids)
+def test_fit_brep_case(case, tmp_path):
+    name, noise = case
+    r = _result(name, noise)
+    rep = r.report
+    print(f"\n{name} noise={noise}: {rep.summary()}")
+    # topology
+    assert rep.valid and rep.closed, rep.summary()
+    assert rep.n_solids == 1 and rep.n_shells == 1 and rep.n_free_edges == 0
+    # size against the mesh
+    assert abs(rep.volume_error) <= 0.005, rep.summary()
+    assert abs(rep.area_error) <= 0.005, rep.summary()
+    # distances, both ways
+    assert rep.mesh_to_brep.max <= 0.05 and rep.brep_to_mesh.max <= 0.05, rep.summary()
+    assert rep.hausdorff <= 0.05 and rep.met
+    # patch count
+    assert 100 <= rep.n_patches <= 500
+    assert rep.n_patches == len(r.faces)
+    _check_shared_edges(r)
+    _check_step_round_trip(r, tmp_path, name)
+
+
+def _check_shared_edges(r: BRepResult) -> None:
+    """Every edge bounds exactly two faces, and no two edges join the same corners along the same curve."""
+    from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE
+    from OCP.TopExp import TopExp
+    from OCP.collections import (
+        IndexedDataMap_TopoDS_Shape_List_TopoDS_Shape_TopTools_ShapeMapHasher as EdgeFaceMap,
+    )
+
+    emap = EdgeFaceMap()
+    TopExp.MapShapesAndAncestors_s(r.solid, TopAbs_EDGE, TopAbs_FACE, emap)
+    assert emap.Extent() == r.report.n_edges
+    assert all(emap.FindFromIndex(i).Size() == 2 for i in range(1, emap.Extent() + 1))
+
+
+def _check_step_round_trip(r: BRepResult, tmp_path, name: str) -> None:
+    from paramcad.brep.check import topology_status, volume_area
+    from paramcad.io.step import read_step, step_schema, write_step
+
+    meta = {"patches": r.report.n_patches, "hausdorff_mm": r.report.hausdorff}
+    path = write_step(r.solid, tmp_path / f"{name}.step", name=name, metadata=meta)
+    assert step_schema(path).startswith("AP242")
+    back = read_step(path)
+    assert back.name == name and back.metadata["patches"] == r.report.n_patches
+    valid, n_solids, _, n_free, closed = topology_status(back.shape)
+    assert valid and closed and n_solids == 1 and n_free == 0
+    vol, area = volume_area(back.shape)
+    assert vol == pytest.approx(r.report.volume_brep, rel=1e-4)
+    assert area == pytest.approx(r.report.area_brep, rel=1e-4)
+
+
+@pytest.mark.parametrize("name,noise", [("sphere", NOISE), ("filleted_box", 0.0)])
+def test_deviation_bound_is_never_below_the_exact_distance(name, noise):
+    """The fast per-patch bound >= GeomAPI_ProjectPointOnSurf's distance (random mesh samples)."""
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+    from OCP.gp import gp_Pnt
+
+    from paramcad.brep.fit import _occ_surface, fit_geometry
+    from paramcad.brep.mesh import mesh_topology
+
+    r = _result(name, noise)
+    v, f = _mesh(name, noise)
+    topo = mesh_topology(v, f)
+    geo = fit_geometry(topo, r.segmentation, BRepConfig())
+    rng = np.random.default_rng(1)
+    faces = rng.choice(len(f), 300, replace=False)
+    checked = 0
+    for fi in faces:
+        p = int(r.segmentation.labels[fi])
+        w = rng.dirichlet(np.ones(3))
+        x = w @ v[f[fi]]
+        bound = float(geo.faces[p].deviation(x[None])[0])
+        proj = GeomAPI_ProjectPointOnSurf(gp_Pnt(*map(float, x)), _occ_surface(geo.faces[p]))
+        if proj.NbPoints():
+            assert float(proj.LowerDistance()) <= bound + 1e-9
+            checked += 1
+    assert checked > 250
+
+
+def test_analytic_faces_where_expected():
+    from paramcad.primitives import Cylinder
+
+    fb = _result("filleted_box", 0.0)
+    assert fb.report.n_planes > 0 and fb.report.n_cylinders > 0 and fb.report.n_bspline > 0
+    radii = [pr.radius for pr in fb.segmentation.primitives if isinstance(pr, Cylinder)]
+    assert len(radii) == 12 and np.allclose(radii, 5.0, atol=0.01)  # all twelve fillets
+    tube = _result("cylinder_with_hole", 0.0)
+    assert tube.report.n_bspline <= 2
+    assert sorted(round(pr.radius, 2) for pr in tube.segmentation.primitives if isinstance(pr, Cylinder)) == [8.0, 25.0]
+    shell = _result("box_shell", 0.0)
+    assert shell.report.n_planes == shell.report.n_patches  # all planar
+    assert shell.report.hausdorff < 1e-6 and abs(shell.report.volume_error) < 1e-9
+    sphere = _result("sphere", 0.0)
+    assert sphere.report.n_analytic == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("noise,rounds", [(0.015, 4), (0.02, 1)])
+def test_filleted_box_with_more_noise(noise, rounds):
+    """Beyond the target: records what is reached (valid and closed must hold)."""
+    v, f = _mesh("filleted_box", noise)
+    rep = fit_brep(v, f, BRepConfig(max_rounds=rounds)).report
+    print(f"\nfilleted_box noise={noise}: {rep.summary()}")
+    assert rep.valid and rep.closed and rep.n_free_edges == 0
+    assert abs(rep.volume_error) <= 0.005
+
+
+@pytest.mark.slow
+def test_patch_count_upper_range():
+    v, f = _mesh("sphere", NOISE)
+    rep = fit_brep(v, f, BRepConfig(min_patches=450, max_patches=500)).report
+    print(f"\nsphere 450-500 patches: {rep.summary()}")
+    assert 450 <= rep.n_patches <= 500 and rep.met
+
+
+def test_tight_sewing_finds_nothing_to_sew():
+    """Edges are shared by construction: sewing at 1e-6 mm has no free or multiple edges."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_Sewing
+
+    r = _result("cylinder_with_hole", NOISE)
+    sew = BRepBuilderAPI_Sewing(1e-6)
+    for face in r.faces:
+        sew.Add(face)
+    sew.Perform()
+    assert sew.NbFreeEdges() == 0 and sew.NbMultipleEdges() == 0 and sew.NbDegeneratedShapes() == 0

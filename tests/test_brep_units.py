@@ -1,0 +1,265 @@
+"""paramcad.brep building blocks: mesh checks, B-spline numerics, segmentation, OCCT agreement."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from paramcad.brep import BRepConfig, fit_brep
+from paramcad.brep.bspline import (
+    basis_matrix,
+    chord_parameters,
+    clamped_knots,
+    fit_curve,
+    fit_height_field,
+    fitted_knots,
+    greville,
+)
+from paramcad.brep.fit import _occ_curve3d, _occ_curve2d, _occ_surface, _pcurve, fit_geometry
+from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
+from paramcad.brep.segment import extract_borders, patch_is_disc, segment
+from paramcad.errors import GeometryError
+
+
+def _icosphere(subdivisions: int = 3, radius: float = 30.0):
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+SMALL = BRepConfig(min_patches=20, max_patches=200, check_samples=5000)
+
+
+# ------------------------------------------------------------ mesh checks
+
+
+def test_check_closed_mesh_names_what_failed():
+    v, f = _icosphere(1)
+    check_closed_mesh(v, f)
+    cases = [
+        ((np.empty((0, 3)), np.empty((0, 3), dtype=int)), "empty"),
+        ((np.where(np.arange(len(v))[:, None] == 3, np.nan, v), f), "not finite"),
+        ((v, f[1:]), "not closed"),
+        ((v, f[:, ::-1]), "outward"),
+        ((v, np.vstack([f[:1, [0, 2, 1]], f[1:]])), "oriented consistently"),
+        ((v, f.astype(float)), "integer"),
+        ((v, f + len(v)), "indices"),
+        ((v[:, :2], f), "shape"),
+    ]
+    for (vv, ff), msg in cases:
+        with pytest.raises(GeometryError, match=msg):
+            check_closed_mesh(vv, ff)
+    # two spheres touching at one vertex: closed and oriented, but not manifold there
+    vb = 2 * v[0] - v  # point reflection through vertex 0 (reverses orientation)
+    fb = f[:, ::-1] + len(v)
+    fb[fb == len(v)] = 0
+    v2 = np.vstack([v, vb])
+    f2 = np.vstack([f, fb])
+    with pytest.raises(GeometryError, match="manifold"):
+        check_closed_mesh(v2, f2)
+
+
+def test_fit_brep_rejects_bad_meshes():
+    v, f = _icosphere(1)
+    with pytest.raises(GeometryError, match="not closed"):
+        fit_brep(v, f[:-1])
+    with pytest.raises(GeometryError, match="empty"):
+        fit_brep(np.zeros((0, 3)), np.zeros((0, 3), dtype=int))
+    bad = v.copy()
+    bad[0, 0] = np.inf
+    with pytest.raises(GeometryError, match="not finite"):
+        fit_brep(bad, f)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="tolerance"):
+        BRepConfig(tolerance=0.0)
+    with pytest.raises(ValueError, match="min_patches"):
+        BRepConfig(min_patches=600, max_patches=500)
+    with pytest.raises(ValueError, match="degree_cap"):
+        BRepConfig(degree_cap=5)
+    assert BRepConfig().inlier_distance == pytest.approx(0.03)
+
+
+def test_refine_longest_edges_keeps_the_surface():
+    import build123d as bd
+
+    from paramcad.sampling import tessellate
+
+    v, f = tessellate(bd.Box(40, 20, 10), 0.05)
+    v2, f2 = refine_longest_edges(v, f, 3.0)
+    v2, f2 = check_closed_mesh(v2, f2)
+    t = mesh_topology(v2, f2)
+    assert np.linalg.norm(v2[t.edges[:, 0]] - v2[t.edges[:, 1]], axis=1).max() <= 3.0
+    vol, area = mesh_volume_area(v2, f2)
+    assert vol == pytest.approx(8000.0, rel=1e-12) and area == pytest.approx(2 * (800 + 400 + 200), rel=1e-12)
+
+
+# ------------------------------------------------------------- B-splines
+
+
+def _slow_basis(t: float, knots: np.ndarray, p: int, i: int) -> float:
+    """Cox-de Boor recursion, one function at one parameter (reference)."""
+    if p == 0:
+        last = knots[i + 1] == knots[-1] and t == knots[-1] and knots[i] < knots[i + 1]
+        return 1.0 if (knots[i] <= t < knots[i + 1]) or last else 0.0
+    a = 0.0 if knots[i + p] == knots[i] else (t - knots[i]) / (knots[i + p] - knots[i]) * _slow_basis(t, knots, p - 1, i)
+    b = 0.0
+    if knots[i + p + 1] != knots[i + 1]:
+        b = (knots[i + p + 1] - t) / (knots[i + p + 1] - knots[i + 1]) * _slow_basis(t, knots, p - 1, i + 1)
+    return a + b
+
+
+@pytest.mark.parametrize("n,p", [(4, 3), (7, 3), (5, 2), (6, 1)])
+def test_basis_matrix_matches_recursion(n, p):
+    knots = fitted_knots(np.sort(np.random.default_rng(n).uniform(0, 1, 12)), n, p)
+    knots[0], knots[-1] = 0.0, 1.0
+    t = np.linspace(0, 1, 23)
+    fast = basis_matrix(t, knots, p, n)
+    slow = np.array([[_slow_basis(x, knots, p, i) for i in range(n)] for x in t])
+    assert np.allclose(fast, slow, atol=1e-12)
+    assert np.allclose(fast.sum(axis=1), 1.0) and (fast >= -1e-15).all()
+
+
+def test_greville_gives_the_identity():
+    k = clamped_knots(7, 3, -2.0, 5.0)
+    g = greville(k, 3, 7)
+    t = np.linspace(-2, 5, 31)
+    assert np.allclose(basis_matrix(t, k, 3, 7) @ g, t, atol=1e-12)
+
+
+@settings(max_examples=25)
+@given(st.integers(0, 10_000), st.integers(2, 9))
+def test_curve_fit_is_affine_invariant(seed, n):
+    """Data on a plane give poles on that plane (the property that keeps plane edges exact)."""
+    rng = np.random.default_rng(seed)
+    normal = rng.normal(size=3)
+    normal /= np.linalg.norm(normal)
+    x = rng.normal(0, 10, (12, 3))
+    x -= np.outer(x @ normal - 3.0, normal)
+    t = chord_parameters(x)
+    for tan in (None, ((x[1] - x[0]) / np.linalg.norm(x[1] - x[0]), (x[-1] - x[-2]) / np.linalg.norm(x[-1] - x[-2]))):
+        cf = fit_curve(x, t, n, 3, tangents=tan)
+        assert np.abs(cf.poles @ normal - 3.0).max() < 1e-8
+        assert np.allclose(cf(np.array([0.0, 1.0])), x[[0, -1]], atol=1e-9)
+
+
+def test_curve_tangent_constraint():
+    t = np.linspace(0, 1, 30)
+    x = np.column_stack([t, np.sin(2 * t), t**2])
+    d = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
+    cf = fit_curve(x, t, 6, 3, tangents=(d, None))
+    lead = cf.poles[1] - cf.poles[0]
+    assert np.linalg.norm(np.cross(lead, d)) < 1e-12 and lead @ d > 0
+
+
+def test_height_field_reproduces_a_plane_and_a_quadric():
+    rng = np.random.default_rng(0)
+    u, v = rng.uniform(-5, 5, (2, 400))
+    box = (-5.5, 5.5, -5.5, 5.5)
+    hf = fit_height_field(u, v, 0.3 * u - 0.2 * v + 1.0, np.ones(400), box, 6, 6)
+    uu, vv = rng.uniform(-5, 5, (2, 50))
+    assert np.abs(hf(uu, vv) - (0.3 * uu - 0.2 * vv + 1.0)).max() < 1e-6
+    hq = fit_height_field(u, v, 0.02 * (u * u + v * v), np.ones(400), box, 4, 4, smoothing=0.0)
+    assert np.abs(hq(uu, vv) - 0.02 * (uu * uu + vv * vv)).max() < 1e-9
+
+
+# ---------------------------------------------- numpy geometry == OCCT geometry
+
+
+def _sphere_result():
+    v, f = _icosphere(3)
+    topo = mesh_topology(*check_closed_mesh(v, f))
+    seg = segment(topo, SMALL)
+    return topo, seg, fit_geometry(topo, seg, SMALL)
+
+
+@pytest.fixture(scope="module")
+def sphere_parts():
+    return _sphere_result()
+
+
+def test_occt_evaluates_our_curves_and_surfaces(sphere_parts):
+    from OCP.gp import gp_Pnt2d
+
+    topo, seg, geo = sphere_parts
+    t = np.linspace(0, 1, 11)
+    for eg in geo.edges[:40]:
+        oc = _occ_curve3d(eg.curve)
+        ours = eg.curve(t)
+        occ = np.array([[oc.Value(float(x)).X(), oc.Value(float(x)).Y(), oc.Value(float(x)).Z()] for x in t])
+        assert np.abs(ours - occ).max() < 1e-9
+    for p, fg in enumerate(geo.faces[:20]):
+        surf = _occ_surface(fg)
+        uv = fg.to_uv(topo.centroids[seg.labels == p])
+        ours = fg.evaluate(uv)
+        occ = np.array([[q.X(), q.Y(), q.Z()] for q in (surf.Value(float(a), float(b)) for a, b in uv)])
+        assert np.abs(ours - occ).max() < 1e-9
+        # a pcurve is the exact image of its 3D curve on planes and height fields
+        b, _ = seg.loops[p][0]
+        pc, _ = _pcurve(fg, geo.edges[b].curve)
+        pc_occ = _occ_curve2d(pc)
+        q = pc_occ.Value(0.37)
+        assert np.allclose([q.X(), q.Y()], pc(np.array([0.37]))[0], atol=1e-9)
+        assert isinstance(q, gp_Pnt2d)
+
+
+def test_segmentation_gives_discs_and_consistent_borders(sphere_parts):
+    topo, seg, _ = sphere_parts
+    assert SMALL.min_patches <= seg.n_patches <= SMALL.max_patches
+    assert patch_is_disc(topo, seg.labels).all()
+    # each border: one patch on each side of its first edge, ends at corners
+    corners = set(seg.corners.tolist())
+    for bd in seg.borders:
+        assert bd.left != bd.right
+        assert int(bd.vertices[0]) in corners and int(bd.vertices[-1]) in corners
+        a, b = bd.vertices[0], bd.vertices[1]
+        he = np.flatnonzero((topo.faces == a).any(axis=1) & (topo.faces == b).any(axis=1))
+        assert set(seg.labels[he].tolist()) == {bd.left, bd.right}
+    # every border is used by exactly its two patches, once forward, once reversed
+    use: dict[int, list[tuple[int, bool]]] = {}
+    for p, loop in enumerate(seg.loops):
+        for b, fwd in loop:
+            use.setdefault(b, []).append((p, fwd))
+    for b, bd in enumerate(seg.borders):
+        assert sorted(use[b]) == sorted([(bd.left, True), (bd.right, False)])
+    # consecutive borders of a loop meet at a corner
+    for loop in seg.loops:
+        ends = []
+        for b, fwd in loop:
+            v = seg.borders[b].vertices
+            ends.append((v[0], v[-1]) if fwd else (v[-1], v[0]))
+        for (s0, e0), (s1, e1) in zip(ends, ends[1:] + ends[:1]):
+            assert e0 == s1
+    # re-extraction is deterministic
+    c2, b2, l2 = extract_borders(topo, seg.labels)
+    assert np.array_equal(c2, seg.corners) and l2 == seg.loops
+
+
+def test_small_sphere_end_to_end():
+    """An icosphere (edges 2.35 mm, facets up to 0.034 mm deep), only 20+ patches."""
+    v, f = _icosphere(4)
+    r = fit_brep(v, f, SMALL)
+    rep = r.report
+    assert rep.valid and rep.closed and rep.n_solids == 1 and rep.n_free_edges == 0
+    assert rep.n_patches == len(r.faces) == len(r.kinds)
+    assert abs(rep.volume_error) < 0.005 and abs(rep.area_error) < 0.005
+    assert rep.mesh_to_brep.n_points == 7 * len(f)
+    assert sum(rep.mesh_to_brep.histogram) == rep.mesh_to_brep.n_points
+    assert rep.seconds.total >= rep.seconds.fit > 0
+    assert rep.met, rep.summary()
+
+
+def test_solid_with_an_internal_void_gets_two_shells():
+    pytest.importorskip("gmsh")
+    import build123d as bd
+
+    from paramcad.brep.meshing import gmsh_mesh
+
+    v, f = gmsh_mesh(bd.Box(40, 30, 20) - bd.Box(20, 10, 10), 3.0)
+    rep = fit_brep(v, f).report
+    assert rep.valid and rep.closed and rep.n_solids == 1 and rep.n_shells == 2 and rep.n_free_edges == 0
+    assert rep.volume_brep == pytest.approx(40 * 30 * 20 - 20 * 10 * 10, rel=1e-9)
+    assert rep.n_planes == rep.n_patches and rep.hausdorff < 1e-6
