@@ -139,3 +139,19 @@ def test_design_spec_validates_and_canonicalises():
         DesignSpec(labels=["symmetric", "asymmetric"])
     with pytest.raises(SpecError, match="unknown field"):
         DesignSpec(lenght=100)
+
+
+def test_category_bounds_widen_only_where_declared():
+    from paramcad.spec import CATEGORY_BOUNDS, bounds_for
+
+    for cat, over in CATEGORY_BOUNDS.items():
+        b = bounds_for(cat)
+        for name in PARAMETER_NAMES:
+            if name not in over:
+                assert b[name] == PAPER_BOUNDS[name]
+    assert ParameterVector(symmetry=0.99, category="electronics").symmetry == 0.99
+    with pytest.raises(ParameterBoundError, match="symmetry"):
+        ParameterVector(symmetry=0.99)  # the paper's bound when no category is given
+    assert ParameterVector(volume=20.0, category="appliance").volume == 20.0
+    with pytest.raises(ParameterBoundError, match="volume"):
+        ParameterVector(volume=20.0, category="vehicle")

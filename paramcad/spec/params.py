@@ -77,12 +77,19 @@ PAPER_BOUNDS: Mapping[str, Bound] = {
 }
 
 # Where a category's parts cannot all fall inside the paper's bounds, the
-# category declares its own (docs/parameters.md gives the reason for each).
-# Filled from the measured dataset ranges; anything not listed uses the paper's.
+# category declares its own (docs/parameters.md, "Category bounds", gives the
+# measured ranges of the 1,200-part dataset that set them). Anything not
+# listed uses the paper's bound.
+# - symmetry: our mirror score is ~1.0 on exactly symmetric parts and the
+#   brackets with offset bosses reach 0.08-0.12, so [0.05, 1.0] everywhere.
+# - curvature: flat brackets with sharp edges measure 0.000-0.003 mm^-1.
+# - local thickness: uniform 1.5 mm walls have a P90 thickness of 1.5 mm.
+# - appliance volume: a hollow control knob is 12-60 cm^3.
+_SYMMETRY = Bound(0.05, 1.0)
 CATEGORY_BOUNDS: Mapping[str, Mapping[str, Bound]] = {
-    "electronics": {},
-    "appliance": {},
-    "vehicle": {},
+    "electronics": {"symmetry": _SYMMETRY, "curvature": Bound(0.0, 1.0), "local_thickness": Bound(1.5, 10.0)},
+    "appliance": {"symmetry": _SYMMETRY, "curvature": Bound(0.0, 1.0), "volume": Bound(10.0, 300.0)},
+    "vehicle": {"symmetry": _SYMMETRY, "curvature": Bound(0.0, 1.0), "local_thickness": Bound(1.5, 10.0)},
 }
 
 # Scale s_k so that s_k * c_k is the normalised term of the consistency loss
