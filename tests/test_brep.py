@@ -137,7 +137,8 @@ def test_deviation_bound_is_never_below_the_exact_distance(name, noise):
     from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
     from OCP.gp import gp_Pnt
 
-    from paramcad.brep.fit import _occ_surface, fit_geometry
+    from paramcad.brep.assemble import _occ_surface
+    from paramcad.brep.fit import fit_geometry
     from paramcad.brep.mesh import mesh_topology
 
     r = _result(name, noise)

@@ -18,7 +18,8 @@ from paramcad.brep.bspline import (
     fitted_knots,
     greville,
 )
-from paramcad.brep.fit import _occ_curve3d, _occ_curve2d, _occ_surface, _pcurve, fit_geometry
+from paramcad.brep.assemble import _occ_curve2d, _occ_curve3d, _occ_surface, _pcurve
+from paramcad.brep.fit import fit_geometry
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
 from paramcad.brep.segment import extract_borders, patch_is_disc, segment
 from paramcad.errors import GeometryError

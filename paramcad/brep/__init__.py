@@ -37,7 +37,8 @@ from paramcad.brep.check import (
     volume_area,
 )
 from paramcad.brep.config import DEFAULT_BREP_CONFIG, BRepConfig
-from paramcad.brep.fit import BuiltSolid, Geometry, build_solid, fit_geometry
+from paramcad.brep.assemble import BuiltSolid, build_solid
+from paramcad.brep.fit import Geometry, fit_geometry
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
 from paramcad.brep.segment import Segmentation, refine_segmentation, segment
 from paramcad.errors import GeometryError

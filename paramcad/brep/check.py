@@ -28,7 +28,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from paramcad.brep.fit import BARYCENTRIC, BuiltSolid, Geometry
+from paramcad.brep.assemble import BuiltSolid
+from paramcad.brep.fit import BARYCENTRIC, Geometry
 from paramcad.brep.mesh import MeshTopology
 from paramcad.brep.segment import Segmentation
 
