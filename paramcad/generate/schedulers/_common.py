@@ -103,3 +103,31 @@ def check_same_shape(**tensors: torch.Tensor) -> None:
         shapes[name] = tuple(x.shape)
     if len(set(shapes.values())) > 1:
         raise SchedulerError("shape mismatch: " + ", ".join(f"{k} {v}" for k, v in shapes.items()))
+
+
+class ClosedForms:
+    """The closed forms that DDPM and DDIM share (Formula 1 and its inverse).
+
+    Needs ``num_train_timesteps``, ``_sqrt_ab`` = sqrt(alpha_bar) and
+    ``_sqrt_1m_ab`` = sqrt(1 - alpha_bar) on the scheduler.
+    """
+
+    num_train_timesteps: int
+    _sqrt_ab: torch.Tensor
+    _sqrt_1m_ab: torch.Tensor
+
+    def add_noise(self, x0: torch.Tensor, noise: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
+        """Sample q(x_t | x_0) (Formula 1, closed form).
+
+        x0, noise : (B, ...) float; t : int or (B,) long.
+        x_t = sqrt(alpha_bar_t) x_0 + sqrt(1 - alpha_bar_t) noise.
+        """
+        check_same_shape(x0=x0, noise=noise)
+        tt = check_timestep(t, self.num_train_timesteps)
+        return coef(self._sqrt_ab, tt, x0) * x0 + coef(self._sqrt_1m_ab, tt, x0) * noise
+
+    def predict_x0(self, eps: torch.Tensor, t: int | torch.Tensor, x_t: torch.Tensor) -> torch.Tensor:
+        """x0_hat = (x_t - sqrt(1 - alpha_bar_t) eps) / sqrt(alpha_bar_t) (inverse of ``add_noise``; DDIM eq. 12, first term)."""
+        check_same_shape(eps=eps, x_t=x_t)
+        tt = check_timestep(t, self.num_train_timesteps)
+        return (x_t - coef(self._sqrt_1m_ab, tt, x_t) * eps) / coef(self._sqrt_ab, tt, x_t)

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from paramcad.generate.schedulers._common import (
+    ClosedForms,
     SchedulerError,
     check_same_shape,
     check_timestep,
@@ -39,7 +40,7 @@ _CONFIG_KEYS = ("num_train_timesteps", "beta_start", "beta_end", "beta_schedule"
                 "set_alpha_to_one")
 
 
-class DDIMScheduler:
+class DDIMScheduler(ClosedForms):
     """DDIM with the paper's defaults; call ``set_timesteps`` before ``step``/``invert``.
 
     ``timesteps`` : (n,) long, descending (sampling order).
@@ -137,19 +138,6 @@ class DDIMScheduler:
         if t == -1:
             return self.final_alpha_cumprod
         return float(self.alphas_cumprod[int(check_timestep(t, self.num_train_timesteps, allow_tensor=False))])
-
-    # -- closed forms shared with DDPM ----------------------------------------
-    def add_noise(self, x0: torch.Tensor, noise: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
-        """x_t = sqrt(alpha_bar_t) x_0 + sqrt(1 - alpha_bar_t) noise (Formula 1, closed form)."""
-        check_same_shape(x0=x0, noise=noise)
-        tt = check_timestep(t, self.num_train_timesteps)
-        return coef(self._sqrt_ab, tt, x0) * x0 + coef(self._sqrt_1m_ab, tt, x0) * noise
-
-    def predict_x0(self, eps: torch.Tensor, t: int | torch.Tensor, x_t: torch.Tensor) -> torch.Tensor:
-        """x0_hat = (x_t - sqrt(1 - alpha_bar_t) eps) / sqrt(alpha_bar_t) (DDIM eq. 12, first term)."""
-        check_same_shape(eps=eps, x_t=x_t)
-        tt = check_timestep(t, self.num_train_timesteps)
-        return (x_t - coef(self._sqrt_1m_ab, tt, x_t) * eps) / coef(self._sqrt_ab, tt, x_t)
 
     # -- reverse and inverse steps -------------------------------------------
     def step(

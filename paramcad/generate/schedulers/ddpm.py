@@ -12,6 +12,7 @@ from typing import Any, Mapping
 import torch
 
 from paramcad.generate.schedulers._common import (
+    ClosedForms,
     SchedulerError,
     check_same_shape,
     check_timestep,
@@ -22,7 +23,7 @@ from paramcad.generate.schedulers._common import (
 __all__ = ["DDPMScheduler"]
 
 
-class DDPMScheduler:
+class DDPMScheduler(ClosedForms):
     """Linear-beta DDPM with the paper's defaults (T = 1000, beta 1e-4 -> 0.02).
 
     Attributes (float64 tensors of shape (T,)): ``betas``, ``alphas`` (1 - beta),
@@ -76,23 +77,6 @@ class DDPMScheduler:
 
     def __repr__(self) -> str:
         return f"DDPMScheduler({', '.join(f'{k}={v!r}' for k, v in self.config.items())})"
-
-    # -- forward process ----------------------------------------------------
-    def add_noise(self, x0: torch.Tensor, noise: torch.Tensor, t: int | torch.Tensor) -> torch.Tensor:
-        """Sample q(x_t | x_0) in closed form (Formula 1 composed over 1..t).
-
-        x0, noise : (B, ...) float; t : int or (B,) long.
-        x_t = sqrt(alpha_bar_t) x_0 + sqrt(1 - alpha_bar_t) noise.
-        """
-        check_same_shape(x0=x0, noise=noise)
-        tt = check_timestep(t, self.num_train_timesteps)
-        return coef(self._sqrt_ab, tt, x0) * x0 + coef(self._sqrt_1m_ab, tt, x0) * noise
-
-    def predict_x0(self, eps: torch.Tensor, t: int | torch.Tensor, x_t: torch.Tensor) -> torch.Tensor:
-        """x0_hat = (x_t - sqrt(1 - alpha_bar_t) eps) / sqrt(alpha_bar_t) (inverse of ``add_noise``)."""
-        check_same_shape(eps=eps, x_t=x_t)
-        tt = check_timestep(t, self.num_train_timesteps)
-        return (x_t - coef(self._sqrt_1m_ab, tt, x_t) * eps) / coef(self._sqrt_ab, tt, x_t)
 
     # -- reverse process ----------------------------------------------------
     def step(
