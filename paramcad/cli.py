@@ -163,7 +163,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-agreement", action="store_true")
     s.add_argument("--agreement-per-family", type=int, default=None)
     s.set_defaults(func=_cmd_dataset_report)
+    for module in _COMMAND_MODULES:
+        import importlib
+
+        importlib.import_module(module).register(sub)
     return p
+
+
+# Topic modules that add their own subcommands: each has ``register(subparsers)``
+# and imports its heavy dependencies inside the command functions only.
+_COMMAND_MODULES: tuple[str, ...] = ()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
