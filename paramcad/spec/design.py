@@ -64,6 +64,33 @@ class DesignSpec:
     def as_dict(self) -> dict[str, Any]:
         return {"category": self.category, "params": self.params.as_dict(), "labels": list(self.labels)}
 
+    @property
+    def parsed(self) -> Any:
+        """The ``paramcad.semantics.text.ParseResult`` of a spec made by :meth:`parse`, else None."""
+        return self.__dict__.get("_parsed")
+
+    @property
+    def unplaced(self) -> tuple[str, ...]:
+        """Phrases of the parsed text that the parser could not place (() if not parsed)."""
+        return tuple(self.parsed.unplaced) if self.parsed is not None else ()
+
+    @classmethod
+    def parse(cls, text: str, *, mapping: bool = True) -> "DesignSpec":
+        """A spec from a design sentence (``paramcad.semantics.text.parse_text``).
+
+        Category, labels (synonyms and inflections), explicit numbers with
+        units; the other parameters from the semantics -> parameters mapping
+        (``mapping=False``: explicit numbers only). ``spec.parsed`` holds the
+        full result, ``spec.unplaced`` the phrases that could not be placed.
+        Contradictions raise LabelError, out-of-bound numbers ParameterBoundError.
+        """
+        from paramcad.semantics.text import parse_text
+
+        result = parse_text(text, mapping=mapping)
+        spec = cls(result.category, labels=result.labels, params=result.params)
+        object.__setattr__(spec, "_parsed", result)
+        return spec
+
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "DesignSpec":
         return cls(d.get("category"), labels=d.get("labels", ()), params=d.get("params") or {})
