@@ -8,3 +8,17 @@ settings.register_profile("default", deadline=None, suppress_health_check=[Healt
 settings.register_profile("thorough", deadline=None, max_examples=1000,
                           suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile(os.environ.get("PARAMCAD_HYPOTHESIS_PROFILE", "default"))
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory):
+    """A 6-part dataset (2 per category, 256 + 1,024 points), built once per test session."""
+    from paramcad.dataset import BuildConfig, build_dataset
+
+    out = tmp_path_factory.mktemp("small_ds")
+    manifest = build_dataset(out, BuildConfig(per_category=2, points=256, dense_points=1024, seed=7),
+                             workers=1, progress=False)
+    return out, manifest

@@ -15,9 +15,10 @@ SMALL = BuildConfig(per_category=2, points=256, dense_points=1024, seed=7)
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ds")
-    manifest = build_dataset(out, SMALL, workers=1, progress=False)
+def built(small_dataset):
+    """The session's small dataset (tests/conftest.py), built with SMALL's settings."""
+    out, manifest = small_dataset
+    assert json.loads((out / "build.json").read_text()) == SMALL.identity()
     return out, manifest
 
 

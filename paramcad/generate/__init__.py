@@ -10,8 +10,16 @@
 * ``checkpoint``: safetensors + JSON, loaded without pickle
 * ``losses``: the noise-prediction objective
 
-``import paramcad.generate`` imports torch.
+* ``generator``: ``generate(spec, n, points, steps, seed)``, the one-call API on
+  the shipped model (``paramcad/weights/denoiser``)
+* ``train``: ``TrainConfig`` / ``train`` (resumable, DDP under torchrun)
+
+``import paramcad.generate`` imports torch. The module itself is callable:
+``paramcad.generate(spec, ...)`` is ``paramcad.generate.generate(spec, ...)``.
 """
+
+import sys
+import types
 
 from paramcad.generate.checkpoint import (Checkpoint, CheckpointError, load_checkpoint, read_checkpoint_config,
                                           save_checkpoint)
@@ -22,8 +30,13 @@ from paramcad.generate.sampling import (SampleOutput, SamplingError, consistency
                                         sample)
 from paramcad.generate.schedulers import DDIMScheduler, DDPMScheduler, SchedulerError, scheduler_from_dict
 from paramcad.generate.upsample import densify, farthest_point_sample, resample, sample_dense
+from paramcad.generate.generator import DEFAULT_CHECKPOINT, Generation, generate, load_default_model
 
 __all__ = [
+    "DEFAULT_CHECKPOINT",
+    "Generation",
+    "generate",
+    "load_default_model",
     "Checkpoint",
     "CheckpointError",
     "Condition",
@@ -53,3 +66,13 @@ __all__ = [
     "save_checkpoint",
     "scheduler_from_dict",
 ]
+
+
+class _CallableModule(types.ModuleType):
+    """``paramcad.generate`` is both this subpackage and the function ``generate``."""
+
+    def __call__(self, *args, **kwargs) -> Generation:
+        return generate(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

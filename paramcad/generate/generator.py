@@ -1,0 +1,180 @@
+"""``paramcad.generate(spec)``: point clouds of a requested part from the shipped model.
+
+One call: the request (``DesignSpec``, a parameter mapping, a design sentence,
+or None for unconditional) becomes a ``Condition``; DDIM sampling with the
+Formula 10 correction produces the 2,048-point base (paper: N = 2048,
+200 steps, eta_c = 1e-3), which ``upsample.resample`` takes to 1,000-25,000
+points on the surface; ``measure_cloud`` reports the six parameters of each
+result beside the requested ones.
+
+Clouds are in mm, in the model frame: the part's bounding-box centre at the
+origin, the family's axes (the dataset's z up).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from paramcad.generate.checkpoint import Checkpoint, load_checkpoint
+from paramcad.generate.conditioning import Condition
+from paramcad.generate.sampling import SamplingError, sample
+from paramcad.generate.schedulers import DDIMScheduler
+from paramcad.generate.upsample import MAX_POINTS, MIN_POINTS, resample
+from paramcad.spec.params import PARAMETER_NAMES
+
+__all__ = ["Generation", "generate", "DEFAULT_CHECKPOINT", "load_default_model", "as_design_spec", "sampling_scheduler"]
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "denoiser"
+BASE_POINTS = 2048
+
+
+@dataclass(frozen=True)
+class Generation:
+    """The result of ``generate``.
+
+    points : (n, points, 3) float64, mm.
+    spec : the request as a ``DesignSpec`` (None: unconditional).
+    requested : (6,) raw values in PARAMETER_NAMES order, NaN where not given.
+    measured : (n, 6) ``measure_cloud`` of each base cloud (2,048 points).
+    l_cons : (n,) Formula 8 on the base clouds (given parameters), or None.
+    seconds : wall time of the call.
+    checkpoint : the model's folder.
+    """
+
+    points: np.ndarray
+    spec: Any
+    requested: np.ndarray
+    measured: np.ndarray
+    l_cons: np.ndarray | None
+    seconds: float
+    checkpoint: str
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return self.points[i]
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        return self.points if dtype is None else self.points.astype(dtype)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-able summary: request, per-sample measured parameters and deviations."""
+
+        def clean(v: float) -> float | None:
+            return None if not np.isfinite(v) else float(v)
+
+        samples = []
+        for i in range(len(self)):
+            m = {k: clean(v) for k, v in zip(PARAMETER_NAMES, self.measured[i])}
+            dev = {k: clean(abs(self.measured[i, j] - self.requested[j]))
+                   for j, k in enumerate(PARAMETER_NAMES) if np.isfinite(self.requested[j])}
+            row: dict[str, Any] = {"index": i, "points": int(self.points.shape[1]), "measured": m, "deviation": dev}
+            if self.l_cons is not None:
+                row["l_cons"] = clean(self.l_cons[i])
+            samples.append(row)
+        return {
+            "request": None if self.spec is None else self.spec.as_dict(),
+            "requested": {k: clean(v) for k, v in zip(PARAMETER_NAMES, self.requested) if np.isfinite(v)},
+            "samples": samples,
+            "seconds": self.seconds,
+            "checkpoint": self.checkpoint,
+            "frame": "mm; bounding-box centre at the origin, family axes (z up)",
+        }
+
+
+def sampling_scheduler(ck: Checkpoint) -> DDIMScheduler:
+    """A DDIM scheduler over the same noise schedule (T, betas) as the checkpoint's training scheduler."""
+    keys = ("num_train_timesteps", "beta_start", "beta_end", "beta_schedule")
+    return DDIMScheduler(**{k: v for k, v in ck.scheduler.config.items() if k in keys})
+
+
+@lru_cache(maxsize=4)
+def _cached_checkpoint(path: str) -> Checkpoint:
+    return load_checkpoint(path)
+
+
+def load_default_model(path: str | Path | None = None) -> Checkpoint:
+    """The shipped denoiser (``paramcad/weights/denoiser``) or the checkpoint folder ``path``; cached."""
+    return _cached_checkpoint(str(Path(path) if path is not None else DEFAULT_CHECKPOINT))
+
+
+def as_design_spec(spec: Any) -> Any:
+    """DesignSpec | ParameterVector | mapping | text | None -> DesignSpec or None."""
+    from paramcad.spec import DesignSpec, ParameterVector
+
+    if spec is None or isinstance(spec, DesignSpec):
+        return spec
+    if isinstance(spec, str):
+        return DesignSpec.parse(spec)
+    if isinstance(spec, ParameterVector):
+        return DesignSpec(spec.category, params=spec)
+    if isinstance(spec, Mapping):
+        d = dict(spec)
+        return DesignSpec(d.pop("category", None), labels=d.pop("labels", ()), **d)
+    raise SamplingError(f"spec must be a DesignSpec, ParameterVector, mapping, text or None, got {type(spec).__name__}")
+
+
+def generate(
+    spec: Any = None,
+    n: int = 1,
+    points: int = BASE_POINTS,
+    steps: int = 200,
+    seed: int = 0,
+    guidance_scale: float = 1.0,
+    correction: bool = True,
+    eta_correction: float = 1e-3,
+    correction_steps: int | None = None,
+    checkpoint: str | Path | None = None,
+    num_threads: int | None = None,
+) -> Generation:
+    """Generate ``n`` point clouds (mm) of the part ``spec`` asks for.
+
+    spec : DesignSpec, ParameterVector, {name: value, "category": ..., "labels": [...]},
+        a design sentence (``DesignSpec.parse``), or None (unconditional).
+    points : points per cloud, 1,000-25,000 (2,048 are sampled, then resampled).
+    steps : DDIM steps (paper: 200). seed : the noise seed (same seed, same clouds).
+    guidance_scale : classifier-free guidance weight (1: plain conditional).
+    correction, eta_correction, correction_steps : Formula 10 (paper: every step,
+        eta_c = 1e-3); ``correction_steps=k`` corrects only the last k steps.
+    checkpoint : a checkpoint folder (default: the shipped model).
+    """
+    t0 = time.time()
+    for name, v, lo in (("n", n, 1), ("steps", steps, 1), ("seed", seed, 0)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise SamplingError(f"{name} must be an int >= {lo}, got {v!r}")
+    if isinstance(points, bool) or not isinstance(points, int) or not MIN_POINTS <= points <= MAX_POINTS:
+        raise SamplingError(f"points must be an int in [{MIN_POINTS}, {MAX_POINTS}], got {points!r}")
+    ds = as_design_spec(spec)
+    ck = load_default_model(checkpoint)
+    ddim = sampling_scheduler(ck)
+    cond = None if ds is None else Condition.from_specs([ds]).repeat_interleave(n)
+    from paramcad.measure.cloud import measure_cloud
+
+    out = sample(ck.model, ddim, cond, n_points=BASE_POINTS, steps=steps, guidance_scale=guidance_scale,
+                 eta_correction=eta_correction, correction=correction, correction_steps=correction_steps,
+                 batch_size=None if cond is not None else n, generator=torch.Generator().manual_seed(seed),
+                 measure_fn=measure_cloud, num_threads=num_threads)
+    base = out.points_mm.detach()
+    with torch.no_grad():
+        measured = measure_cloud(base.double()).numpy()
+    clouds = base.numpy().astype(np.float64)
+    if points != BASE_POINTS:
+        clouds = np.stack([resample(c, points, seed=seed + i) for i, c in enumerate(clouds)])
+    requested = (ds.params.to_array() if ds is not None else np.full(len(PARAMETER_NAMES), np.nan))
+    return Generation(
+        points=clouds,
+        spec=ds,
+        requested=np.asarray(requested, dtype=np.float64),
+        measured=measured,
+        l_cons=None if out.l_cons is None else out.l_cons.detach().numpy(),
+        seconds=time.time() - t0,
+        checkpoint=str(ck.path),
+    )

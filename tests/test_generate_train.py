@@ -1,0 +1,124 @@
+"""Training loop: a tiny model learns, resumes exactly after a stop, refuses mismatched state, runs under torchrun."""
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from paramcad.generate import DenoiserConfig, load_checkpoint
+from paramcad.generate.checkpoint import CheckpointError
+from paramcad.generate.train import TrainConfig, _BatchOrder, _lr_at, load_train_data, train
+from paramcad.generate.train_state import STATE_NAME
+
+TINY = DenoiserConfig(width=16, latent_width=32, n_latents=8, latent_layers=1, latent_heads=2, cond_dim=32,
+                      cond_hidden=32, cond_heads=2, cond_head_dim=8, time_dim=16)
+
+
+def _cfg(data, out, **kw) -> TrainConfig:
+    base = dict(data=str(data), out=str(out), max_steps=6, batch_size=2, points=128, warmup_steps=2,
+                val_every=6, val_parts=2, val_sample_steps=3, checkpoint_every=3, log_every=2,
+                cons_start=0, aux_t_max=1000, cons_every=2, cons_batch=2, model=TINY, num_threads=1,
+                val_split="test")
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def data_dir(small_dataset):
+    root, manifest = small_dataset
+    splits = {p["split"] for p in manifest["parts"]}
+    assert {"train", "test"} <= splits  # 2 parts a category: no val split, so validate on test
+    return root
+
+
+def test_training_writes_state_history_curves_and_a_loadable_ema_checkpoint(data_dir, tmp_path):
+    r = train(_cfg(data_dir, tmp_path / "run"), progress=False)
+    assert r.steps == 6 and not r.stopped_early
+    hist = json.loads(r.history.read_text())
+    rows = [h for h in hist if "loss" in h]
+    assert [h["step"] for h in rows] == [2, 4, 6]
+    assert all(np.isfinite(h["loss"]) and h["loss"] > 0 for h in rows)
+    assert any("cons" in h for h in rows) and any("cd" in h for h in rows)  # all three terms were taken
+    val = [h for h in hist if "val_mse" in h]
+    assert len(val) == 1 and np.isfinite(val[0]["val_mse"]) and "val_dev_length" in val[0]
+    assert (tmp_path / "run" / "curves.png").stat().st_size > 1000
+    ck = load_checkpoint(r.checkpoint)
+    assert ck.config == TINY and ck.metadata["steps"] == 6 and ck.metadata["final"] is True
+    x = torch.randn(1, 64, 3)
+    assert torch.isfinite(ck.model(x, 10, None)).all()
+
+
+def test_tiny_model_loss_decreases(data_dir, tmp_path):
+    cfg = _cfg(data_dir, tmp_path / "run", max_steps=60, batch_size=4, lr=3e-3, w_cd=0.0, w_cons=0.0,
+               val_every=1000, checkpoint_every=1000, log_every=10)
+    hist = [h for h in json.loads(train(cfg, progress=False).history.read_text()) if "mse" in h]
+    assert hist[-1]["mse"] < 0.6 * hist[0]["mse"]
+
+
+def test_resume_after_a_stop_continues_exactly(data_dir, tmp_path):
+    straight = train(_cfg(data_dir, tmp_path / "a"), progress=False)
+    # stop after the first step (time limit 0 s), then rerun without the limit
+    first = train(_cfg(data_dir, tmp_path / "b", time_limit_s=0.0), progress=False)
+    assert first.stopped_early and first.steps == 1
+    resumed = train(_cfg(data_dir, tmp_path / "b"), progress=False)
+    assert resumed.steps == 6
+    a, b = load_checkpoint(straight.checkpoint), load_checkpoint(resumed.checkpoint)
+    for (k, va), vb in zip(a.model.state_dict().items(), b.model.state_dict().values()):
+        torch.testing.assert_close(va, vb, rtol=0, atol=0, msg=k)
+
+
+def test_resume_with_other_settings_or_a_corrupt_state_is_refused(data_dir, tmp_path):
+    out = tmp_path / "run"
+    train(_cfg(data_dir, out, max_steps=2), progress=False)
+    with pytest.raises(CheckpointError, match="other settings.*lr"):
+        train(_cfg(data_dir, out, max_steps=4, lr=5e-4), progress=False)
+    state = out / STATE_NAME
+    state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match="truncated"):
+        train(_cfg(data_dir, out, max_steps=4), progress=False)
+
+
+def test_batch_order_is_a_permutation_per_epoch_and_lr_schedule_shape():
+    order = _BatchOrder(5, seed=3)
+    epoch0 = order.take(0, 5).tolist()
+    assert sorted(epoch0) == [0, 1, 2, 3, 4]
+    assert order.take(3, 4).tolist()[:2] == epoch0[3:]
+    cfg = TrainConfig(data="d", out="o", max_steps=100, warmup_steps=10, lr=1e-3, lr_min=1e-5)
+    lrs = [_lr_at(cfg, s) for s in range(100)]
+    assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(lrs[10:], lrs[11:])) and lrs[-1] == pytest.approx(1e-5, rel=0.05)
+
+
+def test_bad_config_and_missing_split_raise(data_dir):
+    from paramcad.errors import DatasetError, SpecError
+
+    with pytest.raises(SpecError, match="batch_size"):
+        TrainConfig(data="d", out="o", batch_size=0)
+    with pytest.raises(SpecError, match="ema_decay"):
+        TrainConfig(data="d", out="o", ema_decay=1.0)
+    with pytest.raises(DatasetError):
+        load_train_data(data_dir / "nope", "train")
+    with pytest.raises(SpecError, match="unknown TrainConfig"):
+        TrainConfig.from_dict({"data": "d", "out": "o", "bogus": 1})
+    assert TrainConfig.from_dict(_cfg(data_dir, "o").to_dict()) == _cfg(data_dir, "o")
+
+
+def test_torchrun_two_processes_gloo(data_dir, tmp_path):
+    cfg = replace(_cfg(data_dir, tmp_path / "ddp", max_steps=4, checkpoint_every=2, val_every=4))
+    cfg_file = tmp_path / "cfg.json"
+    d = cfg.to_dict()
+    d.pop("data"), d.pop("out")
+    cfg_file.write_text(json.dumps(d))
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+           "-m", "paramcad.cli", "train", "--data", str(data_dir), "--out", str(tmp_path / "ddp"),
+           "--config", str(cfg_file), "--quiet"]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ck = load_checkpoint(tmp_path / "ddp" / "ema")
+    assert ck.metadata["world_size"] == 2 and ck.metadata["steps"] == 4
