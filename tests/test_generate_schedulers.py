@@ -297,3 +297,27 @@ def test_ddim_inversion_round_trip_analytic(fixed_point_iters, max_err, rms_err)
         x = s.step(eps(x, t), t, x)
     err = (x - x0).abs()
     assert float(err.max()) < max_err and float(err.pow(2).mean().sqrt()) < rms_err
+
+
+def test_ddim_clip_x0_bounds_the_estimate_and_is_a_no_op_when_loose():
+    import torch
+
+    from paramcad.generate import DDIMScheduler, SchedulerError
+
+    s = DDIMScheduler()
+    s.set_timesteps(10)
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 50, 3, generator=g) * 3
+    eps = torch.randn(2, 50, 3, generator=g)
+    t = int(s.timesteps[0])
+    free = s.step(eps, t, x)
+    torch.testing.assert_close(s.step(eps, t, x, clip_x0=1e9), free)
+    clipped = s.step(eps, t, x, clip_x0=0.5)
+    # x_prev = sqrt(ab_prev) x0 + sqrt(1 - ab_prev) eps', with eps' re-derived from the clamped x0:
+    t_prev = s.prev_timestep(t)
+    ab, abp = s.alpha_bar(t), s.alpha_bar(t_prev)
+    x0 = ((x - (1 - ab) ** 0.5 * eps) / ab**0.5).clamp(-0.5, 0.5)
+    eps2 = (x - ab**0.5 * x0) / (1 - ab) ** 0.5
+    torch.testing.assert_close(clipped, abp**0.5 * x0 + (1 - abp) ** 0.5 * eps2, rtol=1e-5, atol=1e-5)
+    with pytest.raises(SchedulerError, match="clip_x0"):
+        s.step(eps, t, x, clip_x0=-1.0)

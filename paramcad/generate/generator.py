@@ -29,10 +29,14 @@ from paramcad.generate.schedulers import DDIMScheduler
 from paramcad.generate.upsample import MAX_POINTS, MIN_POINTS, resample
 from paramcad.spec.params import PARAMETER_NAMES
 
-__all__ = ["Generation", "generate", "DEFAULT_CHECKPOINT", "load_default_model", "as_design_spec", "sampling_scheduler"]
+__all__ = ["Generation", "generate", "CLIP_X0", "DEFAULT_CHECKPOINT", "load_default_model", "as_design_spec", "sampling_scheduler"]
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "denoiser"
 BASE_POINTS = 2048
+CLIP_X0 = 3.0
+"""x0_hat is clamped to +-3 model units (+-300 mm) at every DDIM step: every part
+the bounds allow (length <= 500 mm) fits inside, and the few points whose
+high-noise estimate lands metres away are pulled back (docs/generate.md)."""
 
 
 @dataclass(frozen=True)
@@ -134,6 +138,7 @@ def generate(
     correction_steps: int | None = None,
     checkpoint: str | Path | None = None,
     num_threads: int | None = None,
+    clip_x0: float | None = CLIP_X0,
 ) -> Generation:
     """Generate ``n`` point clouds (mm) of the part ``spec`` asks for.
 
@@ -145,6 +150,7 @@ def generate(
     correction, eta_correction, correction_steps : Formula 10 (paper: every step,
         eta_c = 1e-3); ``correction_steps=k`` corrects only the last k steps.
     checkpoint : a checkpoint folder (default: the shipped model).
+    clip_x0 : clamp of x0_hat in model units (``CLIP_X0``; None: no clamp).
     """
     t0 = time.time()
     for name, v, lo in (("n", n, 1), ("steps", steps, 1), ("seed", seed, 0)):
@@ -161,7 +167,7 @@ def generate(
     out = sample(ck.model, ddim, cond, n_points=BASE_POINTS, steps=steps, guidance_scale=guidance_scale,
                  eta_correction=eta_correction, correction=correction, correction_steps=correction_steps,
                  batch_size=None if cond is not None else n, generator=torch.Generator().manual_seed(seed),
-                 measure_fn=measure_cloud, num_threads=num_threads)
+                 measure_fn=measure_cloud, num_threads=num_threads, clip_x0=clip_x0)
     base = out.points_mm.detach()
     with torch.no_grad():
         measured = measure_cloud(base.double()).numpy()

@@ -109,10 +109,19 @@ def consistency_loss(points_mm: torch.Tensor, cond: Condition, measure_fn: Measu
     """Formula 8 per sample: sum_k mask_k ((g_k(X) - c_k) * s_k)^2 -> (B,).
 
     points_mm : (B, N, 3) mm; ``cond.params`` already holds c_k * s_k.
-    Terms where the measurement is non-finite are left out.
+    Terms where the measurement is non-finite are left out; clouds with
+    non-finite coordinates (a diverged early estimate) are not measured and
+    get NaN, so they carry no gradient.
     """
-    g = measure_fn(points_mm)
     B = points_mm.shape[0]
+    finite = torch.isfinite(points_mm).flatten(1).all(dim=1)
+    if not bool(finite.all()):
+        out = torch.full((B,), float("nan"), dtype=points_mm.dtype, device=points_mm.device)
+        if bool(finite.any()):
+            out = out.index_put((finite.nonzero().flatten(),),
+                                consistency_loss(points_mm[finite], cond[finite], measure_fn))
+        return out
+    g = measure_fn(points_mm)
     if not isinstance(g, torch.Tensor) or g.shape != (B, 6):
         shape = tuple(g.shape) if isinstance(g, torch.Tensor) else type(g).__name__
         raise SamplingError(f"measure_fn must return a (B, 6) = ({B}, 6) tensor, got {shape}")
@@ -206,6 +215,7 @@ def sample(
     coord_scale_mm: float | None = None,
     correction_steps: int | None = None,
     num_threads: int | None = None,
+    clip_x0: float | None = None,
 ) -> SampleOutput:
     """Generate point clouds for ``cond`` (B requests) by DDIM with guidance and Formula 10.
 
@@ -225,6 +235,8 @@ def sample(
         every step, the paper). ``measure_cloud`` costs ~0.2 s forward + 0.03 s
         backward at 2,048 points on one thread, so every-step correction costs
         ~46 s for 200 steps against ~2.5 s for the network.
+    clip_x0 : clamp x0_hat to [-clip_x0, clip_x0] model units at every step
+        (``DDIMScheduler.step``); None (default) does not clip.
     num_threads : torch CPU threads for this call (restored after); None keeps
         the current setting (on a loaded 2-core machine 1 was often faster than 2).
     ``l_cons`` of the result is computed when a measurement was used (correction
@@ -238,7 +250,7 @@ def sample(
         try:
             return sample(model, scheduler, cond, n_points, steps, guidance_scale, eta_correction, correction,
                           generator, measure_fn, correction_grad, batch_size, x_T, eta, return_trace,
-                          coord_scale_mm, correction_steps, None)
+                          coord_scale_mm, correction_steps, None, clip_x0)
         finally:
             torch.set_num_threads(before)
     _check_common(model, scheduler, cond, guidance_scale)
@@ -284,7 +296,9 @@ def sample(
                 eps = guided_eps(model, x, t, cond, guidance_scale)
                 # 2. DDIM step (eq. 12, eta = 0 by default).
                 x0_hat = scheduler.predict_x0(eps, t, x)
-                x_prev = scheduler.step(eps, t, x, eta=eta, generator=generator)
+                if clip_x0 is not None:
+                    x0_hat = x0_hat.clamp(-clip_x0, clip_x0)
+                x_prev = scheduler.step(eps, t, x, eta=eta, generator=generator, clip_x0=clip_x0)
             if not want_trace:
                 x = x_prev
                 continue

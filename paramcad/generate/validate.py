@@ -7,7 +7,7 @@ the first ``val_parts`` parts of the validation split, with the EMA model:
   comparable across steps);
 * ``val_cd_mm``: DDIM (``val_sample_steps`` steps, no correction) samples for
   the parts' full conditions, mean-L2 Chamfer to the part's 2,048-point cloud,
-  mm, after centring both (no ICP);
+  mm, after centring both (no ICP), x0_hat clamped as in ``generate``;
 * ``val_dev_<name>``: mean |g(x) - c| per parameter, g = ``measure_cloud``,
   c = the B-Rep value (controllability, the paper's Table 1 quantity).
 
@@ -36,6 +36,7 @@ _VAL_TIMESTEPS = (10, 50, 100, 200, 400, 600, 800, 990)
 
 @torch.no_grad()
 def validate(model: "Denoiser", val: "TrainData", cfg: "TrainConfig", ddim: DDIMScheduler) -> dict[str, Any]:
+    from paramcad.generate.generator import CLIP_X0
     from paramcad.generate.sampling import sample
     from paramcad.measure.cloud import measure_cloud
     from paramcad.metrics_torch import chamfer_torch
@@ -56,7 +57,7 @@ def validate(model: "Denoiser", val: "TrainData", cfg: "TrainConfig", ddim: DDIM
     out: dict[str, Any] = {"val_mse": float(np.mean(mse))}
     k = min(n, 6)
     s = sample(model, ddim, cond[slice(0, k)], n_points=x0.shape[1], steps=cfg.val_sample_steps,
-               correction=False, generator=torch.Generator().manual_seed(777))
+               correction=False, generator=torch.Generator().manual_seed(777), clip_x0=CLIP_X0)
     pts = s.points_mm
     pts = pts - (pts.min(1).values + pts.max(1).values)[:, None] / 2
     out["val_cd_mm"] = float(chamfer_torch(pts, val.points[:k]).mean())

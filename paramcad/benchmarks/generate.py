@@ -1,0 +1,343 @@
+"""``paramcad benchmark generate``: accuracy, distribution, controllability and speed of the shipped model.
+
+On the dataset's test split (``--per-category`` parts of each category, the
+first ones in id order), for each part's full condition (its six B-Rep
+parameters, category and labels):
+
+* accuracy: one sample per part (DDIM, ``--steps``, with the Formula 10
+  correction), aligned to the part's true surface (rebuilt from its family
+  parameters and tessellated) by ICP with PCA pre-alignment; one-sided
+  point-to-surface distance (exact, to the mesh), mean-L2 Chamfer to the
+  part's 2,048-point cloud and Hausdorff, each beside the sampling floor of
+  two independent 2,048-point samples of that surface;
+* distribution: MMD-CD, COV-CD, 1-NNA-CD of the generated set against the
+  test parts of the category (same count), mean-L2 Chamfer after centring;
+* controllability (the paper's Table 1): |g(x) - c| per parameter, mean, std
+  and max, g = ``measure_cloud``, c = the B-Rep value, for three samplers:
+  conditional with the correction, conditional without it, and the
+  unconditional branch of the same network (null condition: the
+  classifier-free-guidance model trained with condition dropout), plus the
+  floor: g on the part's own 2,048-point cloud against c (what the estimator
+  itself misses);
+* speed: seconds per shape at 200 / 50 / 20 DDIM steps for 1,000 - 25,000
+  points (no correction; and 2,048 points with the correction every step),
+  one thread; training seconds per epoch and the epoch where validation
+  stopped improving, from the shipped checkpoint's run history if given.
+
+Each section's result is written to ``OUT/sections/<name>.json`` as it
+finishes, and skipped on a rerun (resumable). ``OUT/results.json``,
+``OUT/tables.md`` and ``OUT/controllability.png`` are the outputs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+__all__ = ["register", "run_generate_benchmark"]
+
+_SPEED_STEPS = (200, 50, 20)
+_SPEED_POINTS = (1000, 2048, 5000, 10000, 25000)
+
+
+def _section(out: Path, name: str, fn: Callable[[], Any]) -> Any:
+    from paramcad.io.atomic import write_json_atomic
+
+    path = out / "sections" / f"{name}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    value = fn()
+    write_json_atomic(path, value)
+    return value
+
+
+def _true_mesh(rec: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The part's exact solid rebuilt from its family and seed, tessellated (model frame: bbox-centred)."""
+    from generators import get_family
+    from paramcad.sampling import tessellate
+
+    fam = get_family(rec.family)
+    params = fam.sample(np.random.default_rng(list(rec.meta["seed_words"])))
+    v, f = tessellate(fam.build(params), deflection=0.05)
+    return v - (v.min(0) + v.max(0)) / 2, f
+
+
+def _test_parts(data: str, per_category: int) -> list[Any]:
+    from paramcad.dataset import load
+    from paramcad.spec.params import CATEGORIES
+
+    test = load(data).split("test")
+    parts = []
+    for cat in CATEGORIES:
+        parts.extend(list(test.where(category=cat))[:per_category])
+    return parts
+
+
+def _condition(parts: list[Any]) -> Any:
+    from paramcad.generate import Condition
+
+    return Condition.from_raw(np.stack([p.params for p in parts]), [p.category for p in parts],
+                              np.stack([p.labels for p in parts]).astype(np.float32))
+
+
+def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: int = 6,
+            n: int | None = None) -> np.ndarray:
+    """(B, 2048, 3) mm samples for ``cond`` (or ``n`` unconditional ones), in batches."""
+    import torch
+
+    from paramcad.generate.generator import CLIP_X0, sampling_scheduler
+    from paramcad.generate.sampling import sample
+    from paramcad.measure.cloud import measure_cloud
+
+    total = cond.batch_size if cond is not None else int(n or 1)
+    out = []
+    for i in range(0, total, batch):
+        sub = cond[slice(i, min(i + batch, total))] if cond is not None else None
+        b = sub.batch_size if sub is not None else min(batch, total - i)
+        s = sample(ck.model, sampling_scheduler(ck), sub, n_points=2048, steps=steps, correction=correction,
+                   batch_size=None if sub is not None else b, measure_fn=measure_cloud,
+                   generator=torch.Generator().manual_seed(seed + i), clip_x0=CLIP_X0)
+        out.append(s.points_mm.detach().numpy().astype(np.float64))
+    return np.concatenate(out)
+
+
+def _measure(clouds: np.ndarray) -> np.ndarray:
+    import torch
+
+    from paramcad.measure.cloud import measure_cloud
+
+    with torch.no_grad():
+        return np.concatenate([measure_cloud(torch.as_tensor(clouds[i:i + 8])).numpy()
+                               for i in range(0, len(clouds), 8)])
+
+
+def _dev_stats(dev: np.ndarray) -> dict[str, dict[str, float]]:
+    from paramcad.spec.params import PARAMETER_NAMES
+
+    out = {}
+    for j, name in enumerate(PARAMETER_NAMES):
+        col = dev[:, j][np.isfinite(dev[:, j])]
+        out[name] = {"mean": float(col.mean()), "std": float(col.std()), "max": float(col.max()), "n": int(len(col))}
+    return out
+
+
+def _accuracy(parts: list[Any], clouds: np.ndarray) -> list[dict[str, Any]]:
+    from tqdm import tqdm
+
+    from paramcad import metrics
+
+    rows = []
+    for p, x in tqdm(list(zip(parts, clouds)), desc="accuracy", unit="part"):
+        v, f = _true_mesh(p)
+        ref = p.points - (p.points.min(0) + p.points.max(0)) / 2
+        _, aligned, _ = metrics.icp(x - (x.min(0) + x.max(0)) / 2, ref, prealign=True)
+        d = metrics.point_to_surface(aligned, v, f)
+        floor, _ = metrics.sampling_floor_mesh(v, f, 2048, trials=3)
+        rows.append({"id": p.id, "category": p.category, "family": p.family,
+                     "p2s_mean_mm": float(d.mean()), "chamfer_mm": metrics.chamfer(aligned, ref),
+                     "hausdorff_mm": metrics.hausdorff(aligned, ref), "floor_chamfer_mm": float(floor)})
+    return rows
+
+
+def _distribution(parts: list[Any], clouds: np.ndarray) -> dict[str, Any]:
+    from paramcad import metrics
+    from paramcad.spec.params import CATEGORIES
+
+    def centred(x: np.ndarray) -> np.ndarray:
+        return x - (x.min(0) + x.max(0)) / 2
+
+    out = {}
+    for cat in CATEGORIES:
+        idx = [i for i, p in enumerate(parts) if p.category == cat]
+        if len(idx) < 2:
+            continue
+        r = metrics.mmd_cov_1nna([centred(clouds[i]) for i in idx], [centred(parts[i].points) for i in idx])
+        out[cat] = {k: float(v) for k, v in r.items() if np.isscalar(v)}
+    return out
+
+
+def _speed(ck: Any) -> dict[str, Any]:
+    import torch
+
+    from paramcad.generate.generator import generate
+
+    torch.set_num_threads(1)
+    rows = []
+    for steps in _SPEED_STEPS:
+        for pts in _SPEED_POINTS:
+            t = time.perf_counter()
+            generate({"category": "electronics", "length": 180.0}, n=1, points=pts, steps=steps, correction=False,
+                     checkpoint=ck.path)
+            rows.append({"steps": steps, "points": pts, "correction": False, "seconds": time.perf_counter() - t})
+    for steps in _SPEED_STEPS:
+        t = time.perf_counter()
+        generate({"category": "electronics", "length": 180.0}, n=1, points=2048, steps=steps, correction=True,
+                 checkpoint=ck.path)
+        rows.append({"steps": steps, "points": 2048, "correction": True, "seconds": time.perf_counter() - t})
+    return {"rows": rows, "threads": 1}
+
+
+def _training(run: Path | None, ck: Any) -> dict[str, Any]:
+    meta = ck.metadata
+    out: dict[str, Any] = {"steps": meta.get("steps"), "train_parts": meta.get("train_parts"),
+                           "batch_size": meta.get("train_config", {}).get("batch_size")}
+    hist_path = None if run is None else run / "history.json"
+    if hist_path is None or not hist_path.is_file():
+        return out
+    hist = json.loads(hist_path.read_text())
+    tr = [h for h in hist if "loss" in h]
+    val = [h for h in hist if "val_mse" in h]
+    steps_per_epoch = meta["train_parts"] / out["batch_size"]
+    if len(tr) > 1:
+        out["seconds_per_step"] = (tr[-1]["time_s"] - tr[0]["time_s"]) / (tr[-1]["step"] - tr[0]["step"])
+        out["seconds_per_epoch"] = out["seconds_per_step"] * steps_per_epoch
+        out["epochs"] = tr[-1]["step"] / steps_per_epoch
+    if val:
+        best = min(h["val_mse"] for h in val)
+        first = next(h for h in val if h["val_mse"] <= 1.05 * best)
+        out["val_mse_best"] = best
+        out["epochs_to_convergence"] = first["step"] / steps_per_epoch
+        out["convergence_rule"] = "first validation within 5 % of the best val eps-MSE"
+        out["val_last"] = val[-1]
+    return out
+
+
+def run_generate_benchmark(data: str, out: str | Path, per_category: int = 10, steps: int = 200,
+                           checkpoint: str | None = None, run: str | None = None, seed: int = 0) -> dict[str, Any]:
+    """Run every section (resumable); returns and writes the results."""
+    import torch
+
+    from paramcad.generate.generator import load_default_model
+    from paramcad.io.atomic import write_json_atomic, write_text_atomic
+
+    torch.set_num_threads(1)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ck = load_default_model(checkpoint)
+    parts = _test_parts(data, per_category)
+    cond = _condition(parts)
+    truth = np.stack([p.params for p in parts])
+    res: dict[str, Any] = {"checkpoint": str(ck.path), "steps": steps, "per_category": per_category,
+                           "parts": [p.id for p in parts]}
+    clouds: dict[str, np.ndarray] = {}
+    for mode, kw in (("corrected", dict(correction=True)), ("uncorrected", dict(correction=False)),
+                     ("unconditional", dict(correction=False))):
+        npy = out / "sections" / f"clouds_{mode}.npy"
+        if not npy.is_file():
+            c = None if mode == "unconditional" else cond
+            x = _sample(ck, c, steps, seed, n=len(parts), **kw)
+            npy.parent.mkdir(parents=True, exist_ok=True)
+            np.save(npy.with_suffix(".tmp.npy"), x)
+            npy.with_suffix(".tmp.npy").rename(npy)
+        clouds[mode] = np.load(npy)
+    res["controllability"] = _section(out, "controllability", lambda: {
+        **{mode: _dev_stats(np.abs(_measure(clouds[mode]) - truth)) for mode in clouds},
+        "estimator_floor": _dev_stats(np.abs(_measure(np.stack([p.points for p in parts]).astype(np.float64))
+                                             - truth)),
+    })
+    res["accuracy"] = _section(out, "accuracy", lambda: _accuracy(parts, clouds["corrected"]))
+    res["distribution"] = _section(out, "distribution", lambda: _distribution(parts, clouds["corrected"]))
+    res["speed"] = _section(out, "speed", lambda: _speed(ck))
+    res["training"] = _section(out, "training", lambda: _training(None if run is None else Path(run), ck))
+    write_json_atomic(out / "results.json", res)
+    write_text_atomic(out / "tables.md", tables_markdown(res))
+    _plot(res, out / "controllability.png")
+    return res
+
+
+def tables_markdown(res: dict[str, Any]) -> str:
+    from paramcad.spec.params import CATEGORIES, PARAMETER_NAMES
+
+    units = {"length": "mm", "curvature": "mm⁻¹", "thickness": "mm", "symmetry": "", "volume": "cm³",
+             "local_thickness": "mm"}
+    paper = {"length": 2.3, "curvature": 0.015, "thickness": 0.8, "symmetry": 0.02, "volume": 1.5,
+             "local_thickness": 0.6}
+    lines = [f"Controllability |g(x) − c| (mean ± std / max), {len(res['parts'])} test conditions, "
+             f"{res['steps']} DDIM steps", "",
+             "| parameter | paper Table 1 | corrected | uncorrected | unconditional | estimator floor |",
+             "|---|---|---|---|---|---|"]
+    c = res["controllability"]
+    for name in PARAMETER_NAMES:
+        cells = [f"{c[m][name]['mean']:.3g} ± {c[m][name]['std']:.2g} / {c[m][name]['max']:.3g}"
+                 for m in ("corrected", "uncorrected", "unconditional", "estimator_floor")]
+        lines.append(f"| {name} ({units[name]}) | {paper[name]} | " + " | ".join(cells) + " |")
+    lines += ["", "Accuracy after ICP (mm, mean over parts), beside the 2,048-point sampling floor", "",
+              "| category | parts | point→surface | Chamfer | floor (Chamfer) | Hausdorff |", "|---|---|---|---|---|---|"]
+    acc = res["accuracy"]
+    for cat in CATEGORIES:
+        rows = [r for r in acc if r["category"] == cat]
+        if rows:
+            m = {k: np.mean([r[k] for r in rows]) for k in ("p2s_mean_mm", "chamfer_mm", "floor_chamfer_mm",
+                                                            "hausdorff_mm")}
+            lines.append(f"| {cat} | {len(rows)} | {m['p2s_mean_mm']:.2f} | {m['chamfer_mm']:.2f} | "
+                         f"{m['floor_chamfer_mm']:.2f} | {m['hausdorff_mm']:.1f} |")
+    lines += ["", "Distribution against the test parts of the category (mean-L2 Chamfer, mm)", "",
+              "| category | MMD-CD | COV-CD | 1-NNA-CD |", "|---|---|---|---|"]
+    for cat, d in res["distribution"].items():
+        lines.append(f"| {cat} | {d.get('mmd_cd', float('nan')):.2f} | {d.get('cov_cd', float('nan')):.2f} | "
+                     f"{d.get('nna_cd', d.get('1nna_cd', float('nan'))):.2f} |")
+    lines += ["", "Seconds per shape (one thread)", "", "| steps | correction | " +
+              " | ".join(f"{p:,} pts" for p in _SPEED_POINTS) + " |", "|---|---|" + "---|" * len(_SPEED_POINTS)]
+    sp = res["speed"]["rows"]
+    for steps in _SPEED_STEPS:
+        cells = [next((f"{r['seconds']:.2f}" for r in sp if r["steps"] == steps and r["points"] == p
+                       and not r["correction"]), "") for p in _SPEED_POINTS]
+        lines.append(f"| {steps} | off | " + " | ".join(cells) + " |")
+        cells = [next((f"{r['seconds']:.2f}" for r in sp if r["steps"] == steps and r["points"] == p
+                       and r["correction"]), "–") for p in _SPEED_POINTS]
+        lines.append(f"| {steps} | every step | " + " | ".join(cells) + " |")
+    tr = res["training"]
+    lines += ["", "Training: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
+                                           for k, v in tr.items() if not isinstance(v, dict))]
+    return "\n".join(lines) + "\n"
+
+
+def _plot(res: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from paramcad.io.atomic import atomic_path
+    from paramcad.spec.params import PARAMETER_NAMES, normalisation_vector
+
+    s = normalisation_vector()
+    modes = ("corrected", "uncorrected", "unconditional", "estimator_floor")
+    fig, ax = plt.subplots(figsize=(9, 4))
+    w = 0.2
+    for k, m in enumerate(modes):
+        vals = [res["controllability"][m][n]["mean"] * s[j] for j, n in enumerate(PARAMETER_NAMES)]
+        ax.bar(np.arange(6) + (k - 1.5) * w, vals, w, label=m)
+    ax.set_xticks(np.arange(6), PARAMETER_NAMES, rotation=15)
+    ax.set_ylabel("mean |g(x) - c| x normalisation")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.set_title("Controllability on the test conditions")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    res = run_generate_benchmark(args.data, args.out, args.per_category, args.steps, args.checkpoint, args.run,
+                                 args.seed)
+    print(tables_markdown(res))
+    return 0
+
+
+def register(bsub: argparse._SubParsersAction) -> None:
+    s = bsub.add_parser("generate", help="accuracy, distribution, controllability and speed of the generator")
+    s.add_argument("--data", required=True, help="dataset directory (its test split is used)")
+    s.add_argument("--out", default="out/benchmark/generate")
+    s.add_argument("--per-category", type=int, default=10)
+    s.add_argument("--steps", type=int, default=200)
+    s.add_argument("--checkpoint", help="checkpoint folder (default: the shipped model)")
+    s.add_argument("--run", help="training run directory (for the training-time figures)")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=_cmd)
