@@ -61,6 +61,8 @@ __all__ = [
     "ransac_planes",
     "ransac_cylinders",
     "orthonormal_frame",
+    "estimate_normals",
+    "direction_clusters",
 ]
 
 Kind = Literal["plane", "cylinder"]
@@ -663,3 +665,44 @@ def ransac_planes(points: object, normals: object, **kwargs: object) -> list[Det
 def ransac_cylinders(points: object, normals: object, **kwargs: object) -> list[Detection]:
     """:func:`detect_primitives` with ``kinds=("cylinder",)``."""
     return detect_primitives(points, normals, kinds=("cylinder",), **kwargs)  # type: ignore[arg-type]
+
+
+# ------------------------------------------------------- local shape, clusters
+
+
+def estimate_normals(points: object, k: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Unoriented unit normals and surface variation from k-nearest-neighbour PCA.
+
+    points : (n, 3) float, mm. Returns normals (n, 3) (the smallest principal
+    direction of each neighbourhood, sign arbitrary) and the surface variation
+    lambda_0 / (lambda_0 + lambda_1 + lambda_2) (n,) of Pauly, Gross & Kobbelt
+    (2002): 0 on a plane, up to 1/3 where the neighbourhood is isotropic.
+    It peaks on creases, where the principal curvature changes sign across
+    the edge, and is the sharp-edge indicator of the semantics stage.
+    """
+    p = _check_points(points)
+    k = int(min(max(k, 3), len(p)))
+    _, nbr = cKDTree(p).query(p, k=k)
+    nb = p[nbr] - p[nbr].mean(axis=1, keepdims=True)
+    val, vec = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
+    return vec[:, :, 0], val[:, 0] / np.maximum(val.sum(axis=1), 1e-300)
+
+
+def direction_clusters(directions: object, weights: object = None, angle_deg: float = 20.0) -> np.ndarray:
+    """Greedy clustering of unit directions (sign ignored), heaviest first.
+
+    directions : (m, 3) float, unit (e.g. plane normals); weights : (m,).
+    Each direction joins the first cluster centre within ``angle_deg`` or
+    starts a new one. Returns the (c, 3) centres: directions of consistent
+    normals, i.e. the candidate interface orientations of a part.
+    """
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    if len(d) == 0:
+        return np.zeros((0, 3))
+    w = _check_weights(weights, len(d))
+    cos = float(np.cos(np.radians(angle_deg)))
+    centres: list[np.ndarray] = []
+    for i in np.argsort(-w):
+        if not any(abs(float(d[i] @ c)) >= cos for c in centres):
+            centres.append(d[i] / np.linalg.norm(d[i]))
+    return np.array(centres)

@@ -1,0 +1,101 @@
+"""Evaluation pieces: metrics against slow references, primitive truth on an analytic solid, features."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from paramcad.benchmarks.semantics import consistency, label_metrics
+
+
+def test_label_metrics_match_a_slow_reference() -> None:
+    rng = np.random.default_rng(3)
+    truth = (rng.random((40, 50)) < 0.3).astype(float)
+    probs = np.clip(truth * 0.7 + rng.random((40, 50)) * 0.5, 0, 1)
+    m = label_metrics(probs, truth)
+    for j in (0, 7, 49):
+        tp = sum(1 for i in range(40) if probs[i, j] >= 0.5 and truth[i, j] == 1)
+        fp = sum(1 for i in range(40) if probs[i, j] >= 0.5 and truth[i, j] == 0)
+        fn = sum(1 for i in range(40) if probs[i, j] < 0.5 and truth[i, j] == 1)
+        tn = 40 - tp - fp - fn
+        from paramcad.spec.labels import LABEL_NAMES
+
+        got = m["per_label"][LABEL_NAMES[j]]
+        assert got["accuracy"] == pytest.approx((tp + tn) / 40)
+        if tp + fp:
+            assert got["precision"] == pytest.approx(tp / (tp + fp))
+        if tp + fn:
+            assert got["recall"] == pytest.approx(tp / (tp + fn))
+    assert m["overall_accuracy"] == pytest.approx(((probs >= 0.5) == (truth > 0.5)).mean())
+    assert np.trace(m["confusion"]) == pytest.approx(((probs >= 0.5) & (truth > 0.5)).sum())
+
+
+def test_consistency_is_cosine() -> None:
+    t = np.array([[1.0, 0, 1, 0], [1, 1, 0, 0]])
+    assert consistency(t, t) == pytest.approx([1.0, 1.0])
+    p = np.array([[1.0, 1, 0, 0], [0, 0, 1, 1]])
+    assert consistency(p, t) == pytest.approx([0.5, 0.0])
+
+
+def test_primitive_detection_on_an_analytic_solid() -> None:
+    """A 120 x 80 x 20 mm block with an r = 10 mm through hole: 6 planes and 1 cylinder, known exactly."""
+    bd = pytest.importorskip("build123d")
+    from paramcad.primitives import detect_primitives
+    from paramcad.semantics.primitive_eval import sample_faces, score_detections, truth_surfaces
+
+    solid = bd.Box(120, 80, 20) - bd.Cylinder(10, 20)
+    surfaces, faces, owner = truth_surfaces(solid)
+    assert sorted(s.kind for s in surfaces) == ["cylinder"] + ["plane"] * 6
+    hole = next(s for s in surfaces if s.kind == "cylinder")
+    assert hole.radius == pytest.approx(10.0) and abs(hole.axis[2]) == pytest.approx(1.0)
+    for n in (2048, 16384):
+        pts, nrm, sid = sample_faces(faces, owner, n, seed=1)
+        assert (sid >= 0).all()
+        diag = float(np.linalg.norm(np.ptp(pts, axis=0)))
+        dets = detect_primitives(pts, nrm, distance_threshold=0.006 * diag, min_support=0.015 * n, seed=0)
+        sc = score_detections(dets, surfaces, sid, pts, 0.015 * n, 120.0)
+        assert sc.n_truth == 7  # every face carries far more than min_support points
+        assert sc.n_found == 7 and sc.n_false == 0, (n, sc)
+        assert max(sc.plane_normal_deg) < 0.5
+        assert len(sc.hole_radius_mm) == 1  # r = 10 <= 0.1 x 120 mm: a hole
+        assert sc.hole_radius_mm[0] < 0.2 and sc.hole_centre_mm[0] < 0.2
+
+
+def test_primitive_features_see_planes_and_cylinders() -> None:
+    pytest.importorskip("torch")
+    from paramcad.semantics.features import FEATURE_NAMES, primitive_features
+
+    rng = np.random.default_rng(0)
+    # a closed cylinder can: r = 40 mm, h = 100 mm, wall surface plus two caps
+    t = rng.uniform(0, 2 * np.pi, 1500)
+    side = np.column_stack([40 * np.cos(t), 40 * np.sin(t), rng.uniform(0, 100, 1500)])
+    r = 40 * np.sqrt(rng.random(548))
+    a = rng.uniform(0, 2 * np.pi, 548)
+    caps = np.column_stack([r * np.cos(a), r * np.sin(a), np.where(np.arange(548) % 2, 0.0, 100.0)])
+    f = dict(zip(FEATURE_NAMES, primitive_features(np.vstack([side, caps]))))
+    assert f["cylinder_share"] > 0.5 and f["log_n_planes"] > 0
+    assert f["largest_cylinder_radius"] == pytest.approx(0.4, abs=0.05)  # 40 / 100 mm
+    assert np.exp(f["log_extent_0"]) == pytest.approx(100.0, rel=0.05)
+
+
+def test_estimate_normals_on_a_sphere_and_a_crease() -> None:
+    """PyTorch3D-style oracle: sphere normals are the points themselves; variation peaks on a crease."""
+    from paramcad.primitives import direction_clusters, estimate_normals
+
+    rng = np.random.default_rng(2)
+    v = rng.normal(size=(3000, 3))
+    sphere = 50 * v / np.linalg.norm(v, axis=1, keepdims=True)
+    n, var = estimate_normals(sphere, 16)
+    assert np.median(np.abs((n * sphere / 50).sum(1))) > 0.999
+    assert np.median(var) < 0.01
+    # two half-planes meeting at a right angle along the y axis
+    a = np.column_stack([rng.uniform(0, 50, 2000), rng.uniform(-50, 50, 2000), np.zeros(2000)])
+    b = np.column_stack([np.zeros(2000), rng.uniform(-50, 50, 2000), rng.uniform(0, 50, 2000)])
+    pts = np.vstack([a, b])
+    _, var = estimate_normals(pts, 16)
+    dist = np.maximum(pts[:, 0], pts[:, 2])  # distance to the crease (one coordinate is 0)
+    near = dist < 1.0
+    far = dist > 10.0
+    assert np.median(var[near]) > 10 * np.median(var[far]) + 1e-6
+    c = direction_clusters(np.array([[0, 0, 1.0], [0, 0, -1.0], [0.05, 0, 1.0], [1.0, 0, 0]]), angle_deg=10)
+    assert len(c) == 2
