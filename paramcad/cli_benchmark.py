@@ -8,7 +8,7 @@ import importlib
 __all__ = ["register", "BENCHMARK_MODULES"]
 
 # Each module has ``register(subparsers)`` adding one ``paramcad benchmark <topic>``.
-BENCHMARK_MODULES: tuple[str, ...] = ()
+BENCHMARK_MODULES: tuple[str, ...] = ("paramcad.benchmarks.semantics",)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
