@@ -18,7 +18,13 @@ import numpy as np
 
 from paramcad.errors import GeometryError
 from paramcad.measure.definitions import DEFAULT_MEASURE_CONFIG, MeasureConfig, Measurement
-from paramcad.measure.mesh import _dense_fields, _finish, principal_frame, resolve_degenerate_axes
+from paramcad.measure.mesh import (
+    _dense_fields,
+    _finish,
+    mirror_plane_normals,
+    principal_frame,
+    resolve_degenerate_axes,
+)
 from paramcad.sampling import _stack, as_topods, sample_solid_exact, tessellate_faces, weld
 
 __all__ = ["measure_solid", "check_solid", "principal_extents"]
@@ -154,7 +160,10 @@ def measure_solid(shape: Any, config: MeasureConfig = DEFAULT_MEASURE_CONFIG) ->
             f"more than area x deflection ({slack:.3g} mm^3); the solid's faces are inconsistent "
             "(e.g. a failed offset/shell operation)"
         )
-    tau, scores, planes = _dense_fields(pts, nrm, sample_face, vw, fw, centroid, axes, extents, area, config)
+    normals = mirror_plane_normals(evals, axes, vw, config.symmetry_axis_tol)
+    tau, scores, planes = _dense_fields(
+        pts, nrm, sample_face, vw, fw, centroid, axes, extents, area, config, normals
+    )
     return _finish(
         curvature=curvature,
         tau=tau,

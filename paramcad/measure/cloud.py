@@ -37,7 +37,7 @@ import torch
 
 from paramcad.errors import PointCloudError
 from paramcad.measure.definitions import DEFAULT_MEASURE_CONFIG, MeasureConfig, Measurement
-from paramcad.measure.mesh import resolve_degenerate_axes
+from paramcad.measure.mesh import mirror_plane_normals, resolve_degenerate_axes
 
 __all__ = ["measure_cloud", "measure_points", "cloud_fields"]
 
@@ -64,17 +64,58 @@ def _check_cloud(points: Any, config: MeasureConfig, name: str = "points") -> to
     return points
 
 
-def _band_mean(values: torch.Tensor, q: float, half_width: float) -> torch.Tensor:
-    """Mean of the values whose rank lies in [q - hw, q + hw] percent.
+def _band_mean(
+    values: torch.Tensor, q: float, half_width: float, weights: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Mean of the values whose (weighted) rank lies in [q - hw, q + hw] percent.
 
+    values : (N,); weights : (N,) >= 0 (not all 0) or None (equal).
     Equals the q-th percentile where the field is flat around it, and spreads
     the gradient over 2 hw percent of the points instead of one or two.
     """
-    s, _ = torch.sort(values)
-    n = s.shape[0]
-    lo = int(math.floor(max(q - half_width, 0.0) / 100.0 * (n - 1)))
-    hi = int(math.ceil(min(q + half_width, 100.0) / 100.0 * (n - 1)))
-    return s[lo : hi + 1].mean()
+    if weights is None:
+        s, _ = torch.sort(values)
+        n = s.shape[0]
+        lo = int(math.floor(max(q - half_width, 0.0) / 100.0 * (n - 1)))
+        hi = int(math.ceil(min(q + half_width, 100.0) / 100.0 * (n - 1)))
+        return s[lo : hi + 1].mean()
+    # The weighted quantile function Q(p) integrated over the band: every value
+    # covers the rank interval [start, end) of its weight and counts with its
+    # overlap with the band. Continuous in the values (two values that swap
+    # ranks are equal at the swap) and in the weights, unlike a hard selection.
+    s, order = torch.sort(values)
+    w = weights[order]
+    cw = torch.cumsum(w, 0)
+    tot = cw[-1].clamp_min(1e-300)
+    end = 100.0 * cw / tot
+    start = 100.0 * (cw - w) / tot
+    lo, hi = max(q - half_width, 0.0), min(q + half_width, 100.0)
+    overlap = (torch.clamp(end, max=hi) - torch.clamp(start, min=lo)).clamp_min(0.0)
+    return (s * overlap).sum() / overlap.sum().clamp_min(1e-300)
+
+
+def _crease_corrected(f: dict[str, Any], config: MeasureConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Wall thickness (N,) mm of every fit, corrected for its crease residual, and its
+    confidence (N,) in [0, 1] (no gradient).
+
+    A fit across a crease, a flange or a plate edge (relative RMS residual
+    rr = rms / scale above ``cloud_crease_residual`` r0) overestimates the wall:
+    measured against the rolling-ball field of the dataset's parts, log(tau_fit
+    / tau) grows by ~ ``cloud_crease_bias`` (2) x (rr - r0) for rr up to ~0.25,
+    with a scatter of ~0.15-0.2. The corrected value is tau exp(-2 (rr - r0)+),
+    its weight in the thickness quantiles exp(-((rr - r0)+ / ``cloud_crease_weight``)^2):
+    clean fits count fully, crease fits a little -- they decide only where clean
+    fits are rare (small ribbed parts, flanges below the cloud's resolution).
+    Both carry the gradient of rr only without ``cloud_straight_through``.
+    """
+    rr = _sg(f["rms"] / f["sheet"][4], config)
+    ex = (rr - config.cloud_crease_residual).clamp_min(0.0)
+    tau_c = f["tau"] * torch.exp(-config.cloud_crease_bias * ex)
+    if config.cloud_crease_weight > 0:
+        conf = torch.exp(-((ex / config.cloud_crease_weight) ** 2))
+    else:
+        conf = (ex <= 0).to(rr.dtype)
+    return tau_c, conf
 
 
 def _sign_fix(ax: np.ndarray) -> np.ndarray:
@@ -104,6 +145,77 @@ def _tangent_basis(e3: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     t1 = a - (a * e3).sum(-1, keepdim=True) * e3
     t1 = t1 / t1.norm(dim=-1, keepdim=True)
     return t1, torch.linalg.cross(e3, t1)
+
+
+def _fit_neighbourhoods(xn: np.ndarray, near: np.ndarray, config: MeasureConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Neighbourhoods of the two-sheet fit: (N, k) indices and (N, k) 0/1 weights.
+
+    xn : (N, 3) float, mm; near : (N, k) nearest-neighbour indices (column 0 =
+    the point). A neighbour belongs to the point's wall if its offset along the
+    point's normal (PCA of the k nearest) is at most ``cloud_gate_wall`` +
+    ``cloud_gate_slope`` x its lateral distance. The parallel wall across a
+    shallow cavity (a closed housing 17-23 mm high sampled at ~10 mm spacing: a
+    k = 32 neighbourhood reaches the far wall, and the fit paired the wrong
+    skins, 10-14 mm for a 2 mm wall) then gets weight 0; the point's own two
+    skins do not (offset <= wall), nor a curved skin, which bends away by
+    ~ kappa lat^2 / 2 <= slope x lat where the neighbourhood is smaller than
+    the radius of curvature. The rejected neighbours lie beyond the accepted
+    ones across the cavity, so the accepted ones still cover a disk of the
+    wall (the footprint area stays unbiased). No gradient (a discrete choice).
+    """
+    n, k = near.shape
+    if config.cloud_gate_wall <= 0:
+        return near, np.ones((n, k))
+    rel = xn[near] - xn[:, None, :]  # (N, k, 3)
+    dd = rel - rel.mean(axis=1, keepdims=True)
+    _, vec = np.linalg.eigh(np.matmul(dd.transpose(0, 2, 1), dd))
+    n0 = vec[..., 0]  # (N, 3) unsigned normal
+    zz = np.abs(np.matmul(rel, n0[:, :, None])[..., 0])
+    lat = np.sqrt(np.maximum((rel * rel).sum(-1) - zz * zz, 0.0))
+    ok = zz <= config.cloud_gate_wall + config.cloud_gate_slope * lat
+    ok[:, 0] = True
+    return near, ok.astype(np.float64)
+
+
+def _sheet_pass(
+    a6: torch.Tensor,
+    a6w: torch.Tensor,
+    us: torch.Tensor,
+    vs: torch.Tensor,
+    z: torch.Tensor,
+    w: torch.Tensor,
+    mid: torch.Tensor,
+    eye10: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One relabel-and-refit pass of the two-sheet quadric (weighted least squares).
+
+    a6 (N, k, 6) quadric design in scaled in-plane coordinates us, vs (N, k);
+    a6w = a6 x weights w (N, k); z (N, k) offsets along the normal, mm; mid
+    (N, k) offsets from the previous mid-surface (their signs are the skin
+    labels). Returns the solution (N, 10) = (beta (6), h, eta (3)), the new
+    offsets from the mid-surface (N, k), the labels (N, k) and the design (N, k, 10).
+    """
+    lab = torch.sign(mid.detach())
+    lab = torch.where(lab == 0, torch.ones_like(lab), lab)
+    sk = lab[..., None] * torch.stack([torch.ones_like(us), us * us, us * vs, vs * vs], dim=-1)
+    a10w = torch.cat([a6w, sk * w[..., None]], dim=-1)  # (N, k, 10), rows of weight 0 are 0
+    zw = z * w
+    # w is 0/1, so A^T W A = (W A)^T (W A)
+    sol = torch.linalg.solve(a10w.transpose(1, 2) @ a10w + 1e-9 * eye10, (a10w.transpose(1, 2) @ zw[..., None])[..., 0])
+    mid = z - (a6 @ sol[:, :6, None])[..., 0]
+    return sol, mid, lab, a10w
+
+
+def _area_factor(count: torch.Tensor, config: MeasureConfig) -> torch.Tensor:
+    """E[footprint 4 pi sqrt(det C2)] / k of k uniform samples, k = ``count`` (N,).
+
+    ``config.cloud_area_factor`` at k = cloud_k_fit; fewer neighbours cover
+    relatively less (simulated: 0.86 at 16, 0.91 at 24, 0.92 at 32), modelled
+    as c(k) = c_K - 0.06 (16 / k - 16 / K) / (1 - 16 / K) ... clipped at k >= 8.
+    """
+    kk = count.clamp_min(8.0)
+    big = float(config.cloud_k_fit)
+    return config.cloud_area_factor - 0.06 * (16.0 / kk - 16.0 / big) / max(1.0 - 16.0 / big, 1e-6)
 
 
 # ---------------------------------------------------------------------------
@@ -136,13 +248,18 @@ def cloud_fields(x: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG
     idx_np = np.asarray(idx_np, dtype=np.int64).reshape(n, kmax)
     # make row 0 the point itself (duplicates may come first otherwise)
     idx_np[:, 0] = np.arange(n)
+    idx_fit, wfit = _fit_neighbourhoods(xn, idx_np[:, :k], cfg)
     idx = torch.from_numpy(idx_np).to(x.device)
     dt, dev = x.dtype, x.device
 
-    nb = x[idx[:, :k]]  # (N, k, 3)
-    mu = nb.mean(dim=1, keepdim=True)
+    fidx = torch.from_numpy(idx_fit).to(dev)
+    w = torch.from_numpy(wfit).to(dev, dt)  # (N, k) 0/1 neighbour weights
+    wsum = w.sum(dim=1)
+    nb = x[fidx]  # (N, k, 3)
+    mu = (nb * w[..., None]).sum(dim=1, keepdim=True) / wsum[:, None, None]
     dd = nb - mu
-    cov = dd.transpose(1, 2) @ dd / k
+    ddw = dd * w[..., None]
+    cov = ddw.transpose(1, 2) @ dd / wsum[:, None, None]
     if cfg.cloud_straight_through:  # numpy's batched 3x3 eigh is ~10x faster than torch's on CPU
         wn, vn = np.linalg.eigh(cov.detach().cpu().numpy())
         wc = torch.from_numpy(wn).to(dev, dt)
@@ -160,22 +277,18 @@ def cloud_fields(x: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG
     ones = torch.ones_like(us)
     a6 = torch.stack([us * us, us * vs, vs * vs, us, vs, ones], dim=-1)  # (N, k, 6)
     eye6 = torch.eye(6, dtype=dt, device=dev)
+    a6w = a6 * w[..., None]
     with torch.no_grad():
-        b0 = torch.linalg.solve(a6.transpose(1, 2) @ a6 + 1e-9 * eye6, (a6.transpose(1, 2) @ z[..., None])[..., 0])
+        b0 = torch.linalg.solve(a6w.transpose(1, 2) @ a6 + 1e-9 * eye6, (a6w.transpose(1, 2) @ z[..., None])[..., 0])
         mid = z - (a6 @ b0[..., None])[..., 0]
     eye10 = torch.eye(10, dtype=dt, device=dev)
     for it in range(cfg.cloud_sheet_iters):
-        lab = torch.sign(mid.detach())
-        lab = torch.where(lab == 0, torch.ones_like(lab), lab)
-        sk = lab[..., None] * torch.stack([ones, us * us, us * vs, vs * vs], dim=-1)
-        a10 = torch.cat([a6, sk], dim=-1)  # (N, k, 10)
-        sol = torch.linalg.solve(
-            a10.transpose(1, 2) @ a10 + 1e-9 * eye10, (a10.transpose(1, 2) @ z[..., None])[..., 0]
-        )
-        beta, h, eta = sol[:, :6], sol[:, 6], sol[:, 7:]
-        mid = z - (a6 @ beta[..., None])[..., 0]
-    resid = z - (a10 @ sol[..., None])[..., 0]
-    rms = torch.sqrt((resid**2).mean(dim=1) + 1e-12)
+        last = it == cfg.cloud_sheet_iters - 1  # earlier passes only relabel: no graph
+        with torch.set_grad_enabled(torch.is_grad_enabled() and last):
+            sol, mid, lab, a10w = _sheet_pass(a6, a6w, us, vs, z, w, mid, eye10)
+    beta, h, eta = sol[:, :6], sol[:, 6], sol[:, 7:]
+    resid = z * w - (a10w @ sol[..., None])[..., 0]  # 0 where w = 0 (row 0, the point, has w = 1)
+    rms = torch.sqrt((w * resid**2).sum(dim=1) / wsum + 1e-12)
     tau = 2.0 * torch.sqrt(h**2 + 1e-12)
 
     # curvature of the mid-surface Q at the point's own (u, v)
@@ -212,7 +325,7 @@ def cloud_fields(x: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG
     bnd = _sg(torch.sqrt(up**2 + vp**2 + 1e-12), cfg)
     b0, b1 = cfg.cloud_edge_gate
     gate = ((bnd - b0) / (b1 - b0)).clamp(0.0, 1.0)
-    area = 4.0 * math.pi * torch.sqrt(det2 + 1e-12) / (cfg.cloud_area_factor * k)
+    area = 4.0 * math.pi * torch.sqrt(det2 + 1e-12) / (_area_factor(wsum, cfg) * wsum)
     area = area * (1.0 - gate * (1.0 - side**cfg.cloud_edge_power))
     rho = torch.linalg.norm(x[idx[:, kd - 1]] - x, dim=1)
     kk = kd - 1
@@ -231,6 +344,8 @@ def cloud_fields(x: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG
         "spacing": spacing,
         "normal": _sg(e3, cfg),
         "idx": idx,
+        "fit_idx": fidx,
+        "fit_w": w,
         "tree": tree,
         "sheet": tuple(
             _sg(t, cfg)
@@ -244,21 +359,30 @@ def cloud_fields(x: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG
 # ---------------------------------------------------------------------------
 
 
-def _principal(x: torch.Tensor, config: MeasureConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Centroid (3,), axes (3, 3) rows (decreasing spread), projections (N, 3)."""
+def _principal(
+    x: torch.Tensor, config: MeasureConfig
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Centroid (3,), axes (3, 3) rows (decreasing spread), projections (N, 3) and
+    the candidate mirror-plane normals (M, 3) (``mirror_plane_normals``; rows 0-2
+    are the axes)."""
     c = x.mean(dim=0)
     d = x - c
     cov = d.T @ d / x.shape[0]
+    dn = d.detach().cpu().numpy()
     if config.cloud_straight_through:
         w, v = np.linalg.eigh(cov.detach().cpu().numpy())
         order = np.argsort(w)[::-1]
+        w = w[order]
         ax = _sign_fix(v[:, order].T)
-        ax = resolve_degenerate_axes(w[order], ax, d.detach().cpu().numpy(), config.degenerate_axis_tol)
+        ax = resolve_degenerate_axes(w, ax, dn, config.degenerate_axis_tol)
         axes = torch.as_tensor(ax, dtype=x.dtype, device=x.device)
     else:
-        w, v = torch.linalg.eigh(cov)
+        wt, v = torch.linalg.eigh(cov)
         axes = torch.flip(v, [1]).T
-    return c, axes, d @ axes.T
+        w, ax = wt.detach().cpu().numpy()[::-1].copy(), axes.detach().cpu().numpy()
+    extra = mirror_plane_normals(w, ax, dn, config.symmetry_axis_tol)[3:]
+    cands = torch.cat([axes, torch.as_tensor(extra, dtype=x.dtype, device=x.device).reshape(-1, 3)])
+    return c, axes, d @ axes.T, cands
 
 
 # ---------------------------------------------------------------------------
@@ -316,12 +440,13 @@ def _mirror_dist2(
 
 def _refine_plane(
     x: torch.Tensor, nrm: torch.Tensor, off: torch.Tensor, f: dict[str, Any], config: MeasureConfig
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, float]:
     """Gauss-Newton refinement of a mirror plane, see docs/parameters.md.
 
     Minimises sum_i w_i (m_j . (R(x_i) - q_j))^2 over the plane, m_j the normal of
     the matched neighbour, with robust weights exp(-d^2 / b^2) and a bandwidth
-    b shrinking from 4 h to h.
+    b shrinking from 4 h to h. Returns the plane's normal (3,), offset () and its
+    point-to-plane mirror score on the subsample at the last step (a float).
     """
     st = config.cloud_straight_through
     xall = x.detach() if st else x
@@ -358,21 +483,25 @@ def _refine_plane(
             n_new = n_ + rot[0] * t1 + rot[1] * t2
             n_ = n_new / n_new.norm()
             d_ = d_ + step[2]
-    return n_, d_
+        sub_score = float(torch.exp(-d2.detach() / h**2).mean()) if iters else 0.0
+    return n_, d_, sub_score
 
 
 def _symmetry(
-    x: torch.Tensor, c: torch.Tensor, axes: torch.Tensor, f: dict[str, Any], config: MeasureConfig
+    x: torch.Tensor, c: torch.Tensor, cands: torch.Tensor, f: dict[str, Any], config: MeasureConfig
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mirror scores (3,) of the three refined principal planes and their normals (3, 3).
+    """Mirror scores (M,) of the refined candidate planes through the centroid
+    (normals ``cands`` (M, 3), see ``mirror_plane_normals``) and their normals (M, 3).
 
     A plane whose unrefined score (on the refinement subsample) is more than
     ``symmetry_prune`` below the best one cannot become the maximum: it keeps
-    that unrefined score and is neither refined nor rescored (saves ~40 %).
+    that unrefined score and is neither refined nor rescored (saves ~40 %);
+    likewise a refined plane ``symmetry_prune_refined`` below the best refined one.
     """
     h = config.symmetry_bandwidth
     st = config.cloud_straight_through
-    n0s = [_sg(axes[i], config) for i in range(3)]
+    m = cands.shape[0]
+    n0s = [_sg(cands[i], config) for i in range(m)]
     d0s = [(c @ n) if not st else (c @ n).detach() for n in n0s]
     stride = max(1, x.shape[0] // config.cloud_refine_points)
     sub = x.detach()[::stride]
@@ -381,17 +510,26 @@ def _symmetry(
             [torch.exp(-_mirror_dist2(sub, n.detach(), d.detach(), f, config, k=4, skin=False)[0] / h**2).mean()
              for n, d in zip(n0s, d0s)]
         )
-    scores, normals = [], []
-    for i in range(3):
+    scores: list[torch.Tensor | None] = [None] * m
+    normals: list[torch.Tensor] = list(n0s)
+    refined: dict[int, tuple[torch.Tensor, torch.Tensor, float]] = {}
+    for i in range(m):
         if config.symmetry_refine_iters and float(rough[i]) < float(rough.max()) - config.symmetry_prune:
-            scores.append(rough[i].to(x.dtype))
-            normals.append(n0s[i])
+            scores[i] = rough[i].to(x.dtype)
             continue
-        n_, d_ = _refine_plane(x, n0s[i], d0s[i], f, config) if config.symmetry_refine_iters else (n0s[i], d0s[i])
+        if config.symmetry_refine_iters:
+            refined[i] = _refine_plane(x, n0s[i], d0s[i], f, config)
+        else:
+            refined[i] = (n0s[i], d0s[i], 1.0)
+    best_sub = max(r[2] for r in refined.values())
+    for i, (n_, d_, sub_score) in refined.items():
+        normals[i] = n_
+        if sub_score < best_sub - config.symmetry_prune_refined:  # cannot win: not rescored
+            scores[i] = torch.tensor(sub_score, dtype=x.dtype)
+            continue
         d2, _, _ = _mirror_dist2(x, n_, d_, f, config)
-        scores.append(torch.exp(-d2 / h**2).mean())
-        normals.append(n_)
-    return torch.stack(scores), torch.stack(normals)
+        scores[i] = torch.exp(-d2 / h**2).mean()
+    return torch.stack([sc for sc in scores if sc is not None]), torch.stack(normals)
 
 
 # ---------------------------------------------------------------------------
@@ -436,28 +574,30 @@ def _volume(
 def _measure_one(
     x: torch.Tensor, config: MeasureConfig, normals: torch.Tensor | None
 ) -> tuple[torch.Tensor, dict[str, Any]]:
-    c, axes, proj = _principal(x, config)
+    c, axes, proj, cands = _principal(x, config)
     extents = proj.max(dim=0).values - proj.min(dim=0).values
     f = cloud_fields(x, config)
     keep = f["keep"]
     n = x.shape[0]
+    tau_c, conf = _crease_corrected(f, config)
+    # thickness field smoothed over the nearest fits on the point's own wall,
+    # weighted by their confidence (the fit noise, ~1-3 %, would otherwise widen
+    # the distribution and bias the 90th percentile up)
+    ks = min(config.cloud_k_smooth, f["fit_idx"].shape[1])
+    nb_idx = f["fit_idx"][:, :ks]
+    wk = conf[nb_idx] * f["fit_w"][:, :ks]
+    tau_s = (tau_c[nb_idx] * wk).sum(1) / wk.sum(1).clamp_min(1e-12)
+    band = config.cloud_quantile_band
+    thickness = _band_mean(tau_s, config.thickness_percentile, band, conf)
+    local = _band_mean(tau_s, config.local_thickness_percentile, band, conf)
     if int(keep.sum()) < max(16, n // 20):  # almost everything is a crease: use every fit
         keep = torch.ones_like(keep)
-    # thickness field smoothed over the nearest kept fits (the fit noise, ~1-3 %,
-    # would otherwise widen the distribution and bias the 90th percentile up)
-    ks = min(config.cloud_k_smooth, f["idx"].shape[1])
-    nb_idx = f["idx"][:, :ks]
-    wk = keep.to(x.dtype)[nb_idx]
-    tau_s = (f["tau"][nb_idx] * wk).sum(1) / wk.sum(1).clamp_min(1.0)
-    tau_k = tau_s[keep]
-    band = config.cloud_quantile_band
-    thickness = _band_mean(tau_k, config.thickness_percentile, band)
-    local = _band_mean(tau_k, config.local_thickness_percentile, band)
     curv = f["kappa"][keep].mean()
-    # a crease fit's thickness is unreliable: the volume uses the part's thickness there
-    tau_eff = torch.where(keep, f["tau"], thickness.expand_as(f["tau"]))
+    # every point carries its own (crease-corrected) wall thickness into the volume,
+    # capped at cloud_crease_cap x the local thickness
+    tau_eff = torch.minimum(tau_c, config.cloud_crease_cap * _sg(local, config))
     vol, area = _volume(x, f, tau_eff, normals, config)
-    scores, planes = _symmetry(x, c, axes, f, config)
+    scores, planes = _symmetry(x, c, cands, f, config)
     sym = scores.max()
     out = torch.stack([extents[0], curv, thickness, sym, vol / 1000.0, local])
     extra = {"extents": extents, "centroid": c, "axes": axes, "scores": scores, "planes": planes, "area": area}

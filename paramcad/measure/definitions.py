@@ -47,16 +47,27 @@ class MeasureConfig:
     # a same-skin neighbour (facet noise), not the opposite wall: the ball stops shrinking there
     mesh_crease_angle_deg: float = 30.0  # mesh: corner normals average only faces within this angle
 
+    symmetry_axis_tol: float = 0.0  # relative eigenvalue gap below which the least-width directions of
+    # the pair are mirror-plane candidates too (mirror_plane_normals); 0: off (the dataset labels were
+    # measured so; 0.5 fixes the tilted-axes cases, docs/parameters.md, and needs the labels re-measured)
     symmetry_refine_iters: int = 5  # Gauss-Newton steps refining each principal mirror plane (0: none)
     symmetry_prune: float = 0.4  # cloud: planes scoring this far below the best are not refined
+    symmetry_prune_refined: float = 0.25  # cloud: refined planes this far below the best (subsample,
+    # point-to-plane score) are not rescored on the full cloud
     symmetry_refine_samples: int = 3_000  # B-Rep/mesh: samples used by the refinement steps
 
     # --- point cloud (differentiable) ---------------------------------------
     cloud_min_points: int = 64  # fewer points are rejected (the neighbourhoods would be meaningless)
     cloud_k_fit: int = 32  # neighbours of the two-sheet quadric fit (must span both skins of a wall)
+    cloud_gate_wall: float = 8.0  # mm; a candidate farther along the normal than this + slope x its
+    cloud_gate_slope: float = 0.5  # lateral distance is another wall (across a cavity); 0: off
     cloud_sheet_iters: int = 2  # relabel-and-refit passes of the two-sheet fit
     cloud_crease_residual: float = 0.03  # a fit with RMS residual > this x its neighbourhood scale
     # sqrt(lambda_max) straddles a crease or a plate edge (clean walls: < 0.01): dropped
+    cloud_crease_bias: float = 2.0  # a crease fit's tau is scaled by exp(-bias x (rr - crease_residual))
+    cloud_crease_weight: float = 0.06  # ... and weighs exp(-((rr - crease_residual) / this)^2) in the
+    # thickness quantiles (0: crease fits excluded); see _crease_corrected
+    cloud_crease_cap: float = 2.5  # x local_thickness: cap of any point's tau in the volume
     cloud_k_smooth: int = 8  # thickness field averaged over this many nearest kept fits (1: off)
     cloud_quantile_band: float = 5.0  # percentiles as the mean over +/- this many percentage points
     cloud_refine_points: int = 512  # subsample used by the mirror-plane refinement steps

@@ -9,7 +9,7 @@ Kernels (all lengths mm):
 - ``principal_frame``: principal axes from a second-moment matrix;
 - ``shrinking_ball``: rolling-ball wall-thickness field on oriented samples;
 - ``closest_point_on_triangles`` / ``mesh_distance``: exact point-to-mesh distance;
-- ``mirror_scores``: the symmetry score of the three principal planes;
+- ``mirror_plane_normals`` / ``mirror_scores``: candidate mirror planes and their scores;
 - ``face_curvature``: per-triangle principal curvatures (Rusinkiewicz 2004).
 """
 
@@ -29,6 +29,7 @@ __all__ = [
     "surface_moments",
     "principal_frame",
     "resolve_degenerate_axes",
+    "mirror_plane_normals",
     "shrinking_ball",
     "closest_point_on_triangles",
     "mesh_closest",
@@ -87,8 +88,8 @@ def principal_frame(second_moment: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _hull_points(points: np.ndarray) -> np.ndarray:
-    """Vertices of the convex hull (widths depend on them only); all points if small."""
-    if len(points) <= 4096:
+    """Vertices of the convex hull (widths depend on them only); all points if few."""
+    if len(points) <= 64:
         return points
     from scipy.spatial import ConvexHull
 
@@ -176,6 +177,34 @@ def resolve_degenerate_axes(
             axes[k] = -axes[k]
     axes[2] = np.cross(axes[0], axes[1])
     return axes
+
+
+def mirror_plane_normals(evals: np.ndarray, axes: np.ndarray, points: np.ndarray, tol: float) -> np.ndarray:
+    """Normals (M, 3), 3 <= M <= 7, of the candidate mirror planes of the symmetry score.
+
+    The three principal axes (rows of ``axes``), plus, for each pair of
+    adjacent axes whose eigenvalues (``evals``, decreasing) differ by less than
+    ``tol`` x the largest, the two directions of least width and its complement
+    in their plane (see ``resolve_degenerate_axes``) unless they coincide with
+    an axis within 1 deg. Why: a feature off the mirror plane (two bosses on a
+    diagonal, ports at one end) tilts the principal axes of a near-square part
+    by 10-15 deg, too far for the mirror-plane refinement to recover, while
+    the least-width directions follow the outline; and which of the two a
+    representation gets must not decide its score (the B-Rep scored 0.47 on a
+    device shell whose cloud, resolved by width, scored 0.93). ``points`` (n, 3), mm.
+    """
+    out = [axes[i].copy() for i in range(3)]
+    scale = max(float(evals[0]), 1e-300)
+    pts = None
+    for i, j in ((0, 1), (1, 2)):
+        if (evals[i] - evals[j]) >= tol * scale:
+            continue
+        if pts is None:
+            pts = _hull_points(np.asarray(points, dtype=np.float64))
+        for cand in _min_width_in_plane(pts, axes[i].copy(), axes[j].copy()):
+            if max(abs(float(cand @ o)) for o in out) < np.cos(np.radians(1.0)):
+                out.append(cand)
+    return np.array(out)
 
 
 def weighted_percentile(values: np.ndarray, weights: np.ndarray | None, q: float) -> float:
@@ -624,9 +653,11 @@ def _dense_fields(
     extents: np.ndarray,
     area: float,
     config: MeasureConfig,
+    plane_normals: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Wall-thickness field (n,) mm on the samples, the mirror scores (3,) and
-    the refined mirror-plane normals (3, 3)."""
+    """Wall-thickness field (n,) mm on the samples, the mirror scores (M,) and
+    the refined mirror-plane normals (M, 3) of the candidate planes through the
+    centroid (``plane_normals`` (M, 3), default the three axes)."""
     from scipy.spatial import cKDTree
 
     tree = cKDTree(pts)
@@ -659,8 +690,9 @@ def _dense_fields(
 
     planes = []
     sub = pts[: min(config.symmetry_refine_samples, len(pts))]
-    for i in range(3):
-        n0, d0 = axes[i], float(axes[i] @ centroid)
+    cands = axes if plane_normals is None else plane_normals
+    for i in range(len(cands)):
+        n0, d0 = cands[i], float(cands[i] @ centroid)
         if config.symmetry_refine_iters:
             n0, d0 = refine_mirror_plane(sub, n0, d0, closest, config.symmetry_bandwidth, config.symmetry_refine_iters)
         planes.append((n0, d0))
@@ -736,7 +768,8 @@ def measure_mesh(
     kf = np.minimum(face_curvature(v, f, cn), config.curvature_clip)
     ta = triangle_areas(v, f)
     curvature = float((kf * ta).sum() / ta.sum())
-    tau, scores, planes = _dense_fields(pts, nrm, fi, v, f, centroid, axes, extents, area, config)
+    normals = mirror_plane_normals(evals, axes, v, config.symmetry_axis_tol)
+    tau, scores, planes = _dense_fields(pts, nrm, fi, v, f, centroid, axes, extents, area, config, normals)
     return _finish(
         curvature=curvature,
         tau=tau,
