@@ -14,7 +14,7 @@ def _cmd_parse(args: argparse.Namespace) -> int:
     spec = DesignSpec.parse(args.text, mapping=not args.no_mapping)
     out = spec.as_dict()
     parsed = spec.parsed.as_dict()
-    out.update({k: parsed[k] for k in ("excluded", "explicit", "mapped", "unplaced", "matches")})
+    out.update({k: parsed[k] for k in ("excluded", "explicit", "mapped", "unplaced", "nouns", "notes", "matches")})
     print(json.dumps(out, indent=2))
     return 0
 

@@ -118,3 +118,10 @@ def test_cli_parse_prints_json() -> None:
     bad = subprocess.run([sys.executable, "-m", "paramcad.cli", "parse", "symmetric and asymmetric"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "contradict" in bad.stderr
+
+
+def test_conflicting_label_ranges_are_noted_not_dropped() -> None:
+    r = parse_text("a small part with a collar curve")
+    assert set(r.labels) == {"small part", "collar curve"}
+    assert r.params["length"] <= 120.0  # the definition of "small part" (applied first: same score, dictionary order)
+    assert any("collar curve" in n and "length" in n for n in r.notes)

@@ -221,10 +221,10 @@ def text_label_vector(labels: Iterable[str], excluded: Iterable[str] = (), categ
 
 
 def mapped_parameters_for_text(labels: Iterable[str], excluded: Iterable[str] = (),
-                               category: str | None = None) -> dict[str, float]:
-    """The six mapped parameters of a parsed request; {} when no mapping weights are shipped."""
+                               category: str | None = None) -> MappedParameters | None:
+    """The hybrid mapping of a parsed request; None when no mapping weights are shipped."""
     if not (DEFAULT_MAPPING_DIR / "config.json").is_file():
-        return {}
+        return None
     mapper = load_mapper()
     labels = tuple(labels)
-    return dict(mapper.map(text_label_vector(labels, excluded, category, mapper), category, active=labels).values)
+    return mapper.map(text_label_vector(labels, excluded, category, mapper), category, active=labels)

@@ -204,6 +204,8 @@ class ParseResult:
     matches : (phrase, label) for every label match.
     nouns : product nouns recognised as the object named ("bracket", "cover");
         they set no label and, unless also a category word, no category.
+    notes : what the mapping could not do (a label's range skipped because it
+        conflicts with another requested label's; no mapping weights).
     """
 
     text: str
@@ -216,6 +218,7 @@ class ParseResult:
     unplaced: tuple[str, ...] = ()
     matches: tuple[tuple[str, str], ...] = ()
     nouns: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
 
     @property
     def params(self) -> dict[str, float]:
@@ -228,7 +231,7 @@ class ParseResult:
         return {
             "category": self.category, "labels": list(self.labels), "excluded": list(self.excluded),
             "explicit": dict(self.explicit), "mapped": dict(self.mapped), "params": self.params,
-            "unplaced": list(self.unplaced), "nouns": list(self.nouns), "matches": [list(m) for m in self.matches],
+            "unplaced": list(self.unplaced), "nouns": list(self.nouns), "notes": list(self.notes), "matches": [list(m) for m in self.matches],
             "quantities": [{"parameter": q.parameter, "value": q.value, "phrase": q.phrase} for q in self.quantities],
         }
 
@@ -375,14 +378,23 @@ def parse_text(text: str, *, mapping: bool = True) -> ParseResult:
     explicit = {q.parameter: q.value for q in quantities}
     _check_label_ranges(labels, explicit, quantities)
     mapped: dict[str, float] = {}
+    notes: list[str] = []
     if mapping:
-        from paramcad.semantics.mapping import mapped_parameters_for_text
+        from paramcad.semantics.mapping import label_ranges, mapped_parameters_for_text
 
-        mapped = mapped_parameters_for_text(labels, excluded=tuple(sorted(excluded)), category=category)
+        result = mapped_parameters_for_text(labels, excluded=tuple(sorted(excluded)), category=category)
+        if result is None:
+            notes.append("no semantics -> parameters weights shipped: only explicit parameters are set")
+        else:
+            mapped = dict(result.values)
+            for name, p in result.conflicts:
+                b = label_ranges(name)[p]
+                notes.append(f"{name!r}: its {p} range [{b.lower:g}, {b.upper:g}] was not applied (it conflicts "
+                             f"with the range of a label applied before it)")
     ordered = {p: explicit[p] for p in PARAMETER_NAMES if p in explicit}
     return ParseResult(
         text=text, category=category, labels=labels,
         excluded=tuple(lab.name for lab in LABELS if lab.name in excluded),
         explicit=ordered, quantities=tuple(quantities), mapped=mapped,
-        unplaced=tuple(unplaced), matches=tuple(matches), nouns=tuple(nouns),
+        unplaced=tuple(unplaced), matches=tuple(matches), nouns=tuple(nouns), notes=tuple(notes),
     )
