@@ -19,6 +19,10 @@ parameters, category and labels):
   classifier-free-guidance model trained with condition dropout), plus the
   floor: g on the part's own 2,048-point cloud against c (what the estimator
   itself misses);
+* semantic consistency (the paper's Figure 7): cosine similarity between the
+  shipped classifier's label probabilities on each sample and the requested
+  label vector, per sampler, beside the same score on the test parts' own
+  clouds (the classifier's ceiling);
 * speed: seconds per shape at 200 / 50 / 20 DDIM steps for 1,000 - 25,000
   points (no correction; and 2,048 points with the correction every step),
   one thread; training seconds per epoch and the epoch where validation
@@ -161,6 +165,27 @@ def _distribution(parts: list[Any], clouds: np.ndarray) -> dict[str, Any]:
     return out
 
 
+def _semantic_consistency(parts: list[Any], clouds: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Paper Figure 7: cosine(classify(x), requested label vector), per sampler (shipped classifier)."""
+    from paramcad.errors import ParamCadError
+
+    try:
+        from paramcad.semantics.classifier import classify, load_classifier
+
+        load_classifier()
+    except (ImportError, ParamCadError) as e:  # the semantics stage is optional for this benchmark
+        return {"skipped": f"no classifier: {e}"}
+    target = np.stack([p.labels for p in parts]).astype(np.float64)
+    out: dict[str, Any] = {}
+    sets = {**clouds, "test_parts": np.stack([p.points for p in parts]).astype(np.float64)}
+    for mode, xs in sets.items():
+        prob = np.stack([classify(x) for x in xs])
+        cos = (prob * target).sum(1) / np.maximum(np.linalg.norm(prob, axis=1) * np.linalg.norm(target, axis=1),
+                                                    1e-12)
+        out[mode] = {"mean": float(cos.mean()), "std": float(cos.std()), "n": int(len(cos))}
+    return out
+
+
 def _speed(ck: Any) -> dict[str, Any]:
     import torch
 
@@ -193,8 +218,11 @@ def _training(run: Path | None, ck: Any) -> dict[str, Any]:
     tr = [h for h in hist if "loss" in h]
     val = [h for h in hist if "val_mse" in h]
     steps_per_epoch = meta["train_parts"] / out["batch_size"]
-    if len(tr) > 1:
-        out["seconds_per_step"] = (tr[-1]["time_s"] - tr[0]["time_s"]) / (tr[-1]["step"] - tr[0]["step"])
+    # median over consecutive history rows: robust to the clock restarting at a resume
+    rates = [(b["time_s"] - a["time_s"]) / (b["step"] - a["step"]) for a, b in zip(tr, tr[1:])
+             if b["step"] > a["step"] and b["time_s"] > a["time_s"]]
+    if rates:
+        out["seconds_per_step"] = float(np.median(rates))
         out["seconds_per_epoch"] = out["seconds_per_step"] * steps_per_epoch
         out["epochs"] = tr[-1]["step"] / steps_per_epoch
     if val:
@@ -242,6 +270,8 @@ def run_generate_benchmark(data: str, out: str | Path, per_category: int = 10, s
     })
     res["accuracy"] = _section(out, "accuracy", lambda: _accuracy(parts, clouds["corrected"]))
     res["distribution"] = _section(out, "distribution", lambda: _distribution(parts, clouds["corrected"]))
+    res["semantic_consistency"] = _section(out, "semantic_consistency",
+                                           lambda: _semantic_consistency(parts, clouds))
     res["speed"] = _section(out, "speed", lambda: _speed(ck))
     res["training"] = _section(out, "training", lambda: _training(None if run is None else Path(run), ck))
     write_json_atomic(out / "results.json", res)
@@ -281,6 +311,11 @@ def tables_markdown(res: dict[str, Any]) -> str:
     for cat, d in res["distribution"].items():
         lines.append(f"| {cat} | {d.get('mmd_cd', float('nan')):.2f} | {d.get('cov_cd', float('nan')):.2f} | "
                      f"{d.get('nna_cd', d.get('1nna_cd', float('nan'))):.2f} |")
+    sc = res.get("semantic_consistency", {})
+    if sc and "skipped" not in sc:
+        lines += ["", "Semantic consistency: cosine(classifier probabilities, requested labels), mean ± std", "",
+                  "| samples | consistency |", "|---|---|"]
+        lines += [f"| {m} | {v['mean']:.3f} ± {v['std']:.3f} |" for m, v in sc.items()]
     lines += ["", "Seconds per shape (one thread)", "", "| steps | correction | " +
               " | ".join(f"{p:,} pts" for p in _SPEED_POINTS) + " |", "|---|---|" + "---|" * len(_SPEED_POINTS)]
     sp = res["speed"]["rows"]

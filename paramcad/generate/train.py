@@ -83,7 +83,7 @@ class TrainConfig:
     checkpoint_every : steps between resumable states (and EMA checkpoints).
     log_every : steps averaged into one history row.
     num_threads : torch CPU threads per process (None: leave torch's default).
-    time_limit_s : stop (after a checkpoint) once this much wall time has passed.
+    time_limit_s : stop (after a checkpoint) once this call has run this long (s).
     """
 
     data: str
@@ -307,7 +307,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainResult:
     import paramcad.metrics_torch  # noqa: F401
     from paramcad.generate.validate import validate, write_curves
 
-    t_start = time.time()
+    t_start = t_process = time.time()  # t_start: the run's clock (continues on resume); t_process: this call's
     if cfg.num_threads is not None:
         torch.set_num_threads(cfg.num_threads)
     rank, world = _dist()
@@ -330,6 +330,8 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainResult:
         step = st.step
         if hist_path.exists():
             history = [h for h in json.loads(hist_path.read_text()) if h["step"] <= step]
+            # keep the run's clock continuous across the resume (time_s = training wall time)
+            t_start -= max((h.get("time_s", 0.0) for h in history), default=0.0)
     net: torch.nn.Module = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -405,7 +407,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainResult:
         if rank == 0 and val is not None and (step % cfg.val_every == 0 or step == cfg.max_steps):
             history.append({"step": step, **validate(ema.model, val, cfg, DDIMScheduler())})
             model.train()
-        timed_out = cfg.time_limit_s is not None and time.time() - t_start > cfg.time_limit_s
+        timed_out = cfg.time_limit_s is not None and time.time() - t_process > cfg.time_limit_s
         if step % cfg.checkpoint_every == 0 or step == cfg.max_steps or timed_out:
             save(final=step == cfg.max_steps)
         if timed_out and step < cfg.max_steps:
@@ -419,7 +421,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainResult:
         dist.barrier()
     if rank == 0 and not (ema_dir / "config.json").exists():
         save(final=step >= cfg.max_steps)
-    return TrainResult(steps=step, checkpoint=ema_dir, history=hist_path, seconds=time.time() - t_start,
+    return TrainResult(steps=step, checkpoint=ema_dir, history=hist_path, seconds=time.time() - t_process,
                        stopped_early=stopped_early)
 
 

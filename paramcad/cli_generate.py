@@ -1,0 +1,131 @@
+"""``paramcad train`` and ``paramcad generate``: thin layers over ``paramcad.generate``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["register"]
+
+_PARAM_FLAGS = (
+    ("length", "mm"),
+    ("curvature", "mm^-1"),
+    ("thickness", "mm"),
+    ("symmetry", "0-1"),
+    ("volume", "cm^3"),
+    ("local_thickness", "mm"),
+)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from paramcad.generate.train import TrainConfig, train, with_overrides
+
+    if args.config:
+        base = TrainConfig.from_dict({**json.loads(Path(args.config).read_text()), "data": args.data,
+                                      "out": args.out})
+    else:
+        base = TrainConfig(data=args.data, out=args.out)
+    cfg = with_overrides(base, max_steps=args.max_steps, batch_size=args.batch_size, points=args.points,
+                         lr=args.lr, seed=args.seed, num_threads=args.threads,
+                         time_limit_s=None if args.time_limit is None else args.time_limit * 60.0,
+                         val_every=args.val_every, checkpoint_every=args.checkpoint_every)
+    r = train(cfg, progress=not args.quiet)
+    print(json.dumps({"steps": r.steps, "checkpoint": str(r.checkpoint), "history": str(r.history),
+                      "seconds": round(r.seconds, 1), "stopped_early": r.stopped_early}))
+    return 0
+
+
+def _spec_from_args(args: argparse.Namespace):
+    from paramcad.spec import DesignSpec
+
+    values = {name: getattr(args, name) for name, _ in _PARAM_FLAGS if getattr(args, name) is not None}
+    labels = [s.strip() for s in (args.labels or "").split(",") if s.strip()]
+    if args.text:
+        parsed = DesignSpec.parse(args.text)
+        unplaced = getattr(parsed, "unplaced", ())
+        if unplaced:
+            print(f"paramcad: note: could not place {list(unplaced)} from the text", file=sys.stderr)
+        values = {**{k: v for k, v in parsed.params.as_dict().items() if v is not None}, **values}
+        labels = list(dict.fromkeys([*parsed.labels, *labels]))
+        category = args.category or parsed.category
+    else:
+        category = args.category
+    if category is None and not values and not labels:
+        return None
+    return DesignSpec(category, labels=labels, **values)
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from paramcad.generate.generator import generate
+    from paramcad.io import write_point_cloud
+    from paramcad.io.atomic import write_json_atomic
+    from paramcad.viz import plot_points
+
+    spec = _spec_from_args(args)
+    result = generate(spec, n=args.n, points=args.points, steps=args.steps, seed=args.seed,
+                      guidance_scale=args.guidance, correction=not args.no_correction,
+                      eta_correction=args.eta, correction_steps=args.correction_steps,
+                      checkpoint=args.checkpoint, num_threads=args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = result.as_dict()
+    for i, cloud in enumerate(result.points):
+        stem = out / f"{args.prefix}_{i:03d}"
+        files = {}
+        for fmt in args.format:
+            files[fmt] = str(write_point_cloud(stem.with_suffix(f".{fmt}"), cloud))
+        if not args.no_png:
+            dev = summary["samples"][i]["deviation"]
+            title = "  ".join(f"{k} {v:.3g}" for k, v in summary["samples"][i]["measured"].items()
+                              if v is not None and k in ("length", "thickness", "volume"))
+            files["png"] = str(plot_points(cloud, stem.with_suffix(".png"),
+                                           title=f"sample {i}: {title}" + (" (deviation in JSON)" if dev else "")))
+        summary["samples"][i]["files"] = files
+    write_json_atomic(out / f"{args.prefix}.json", summary)
+    for s in summary["samples"]:
+        dev = ", ".join(f"{k} {v:.3g}" for k, v in s["deviation"].items() if v is not None)
+        print(f"sample {s['index']}: {s['points']} points" + (f"; |g - c|: {dev}" if dev else ""))
+    print(f"wrote {len(result)} cloud(s) and {args.prefix}.json to {out} in {result.seconds:.1f} s")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser("train", help="train (or resume) the conditional denoiser on a dataset")
+    s.add_argument("--data", required=True, help="dataset directory (paramcad dataset build)")
+    s.add_argument("--out", required=True, help="run directory (state, history, curves.png, ema/)")
+    s.add_argument("--config", help="TrainConfig JSON (fields of paramcad.generate.train.TrainConfig)")
+    s.add_argument("--max-steps", type=int)
+    s.add_argument("--batch-size", type=int)
+    s.add_argument("--points", type=int, help="points per cloud per step")
+    s.add_argument("--lr", type=float)
+    s.add_argument("--seed", type=int)
+    s.add_argument("--threads", type=int, help="torch CPU threads per process")
+    s.add_argument("--time-limit", type=float, help="minutes; checkpoint and stop after this")
+    s.add_argument("--val-every", type=int)
+    s.add_argument("--checkpoint-every", type=int)
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_train)
+
+    s = sub.add_parser("generate", help="generate point clouds of a requested part (shipped model)")
+    s.add_argument("--category", choices=("electronics", "appliance", "vehicle"))
+    for name, unit in _PARAM_FLAGS:
+        s.add_argument(f"--{name.replace('_', '-')}", dest=name, type=float, help=unit)
+    s.add_argument("--labels", help='comma-separated labels, e.g. "symmetrical structure,streamlined"')
+    s.add_argument("--text", help="a design sentence, parsed by DesignSpec.parse (flags win)")
+    s.add_argument("-n", type=int, default=1, help="number of clouds")
+    s.add_argument("--points", type=int, default=2048, help="points per cloud (1,000-25,000)")
+    s.add_argument("--steps", type=int, default=200, help="DDIM steps")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance scale")
+    s.add_argument("--no-correction", action="store_true", help="switch off the Formula 10 correction")
+    s.add_argument("--eta", type=float, default=1e-3, help="Formula 10 step size")
+    s.add_argument("--correction-steps", type=int, help="correct only the last k steps (default: every step)")
+    s.add_argument("--checkpoint", help="checkpoint folder (default: the shipped model)")
+    s.add_argument("--threads", type=int)
+    s.add_argument("--format", nargs="+", choices=("ply", "npz"), default=["ply", "npz"])
+    s.add_argument("--no-png", action="store_true")
+    s.add_argument("--prefix", default="generated")
+    s.add_argument("-o", "--out", default="out/generated")
+    s.set_defaults(func=_cmd_generate)
