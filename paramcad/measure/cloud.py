@@ -360,14 +360,30 @@ def cloud_fields(x: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG
 
 
 def _principal(
-    x: torch.Tensor, config: MeasureConfig
+    x: torch.Tensor, config: MeasureConfig, f: dict[str, Any] | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Centroid (3,), axes (3, 3) rows (decreasing spread), projections (N, 3) and
     the candidate mirror-plane normals (M, 3) (``mirror_plane_normals``; rows 0-2
-    are the axes)."""
-    c = x.mean(dim=0)
+    are the axes).
+
+    Centroid and second moment weight each point by the area it stands for,
+    rho_k^2 (rho_k = distance to its ``cloud_k_moment``-th neighbour, from the
+    fields ``f``; no gradient under ``cloud_straight_through``): a uniform sample's local clusters and gaps then
+    cancel, which tilts the axes less (length error on the dataset's parts
+    1.0 -> 0.6 mm mean, 7.1 -> 3.7 mm max on the brackets, against 0.4 mm
+    for a 16,384-point covariance).
+    """
+    km = config.cloud_k_moment
+    if f is not None and km > 0:
+        j = f["idx"][:, min(km, f["idx"].shape[1] - 1)]
+        xw = _sg(x, config)
+        wts = ((xw[j] - xw) ** 2).sum(-1)
+        wts = wts / wts.sum().clamp_min(1e-300)
+    else:
+        wts = torch.full((x.shape[0],), 1.0 / x.shape[0], dtype=x.dtype, device=x.device)
+    c = (wts[:, None] * x).sum(dim=0)
     d = x - c
-    cov = d.T @ d / x.shape[0]
+    cov = (d * wts[:, None]).T @ d
     dn = d.detach().cpu().numpy()
     if config.cloud_straight_through:
         w, v = np.linalg.eigh(cov.detach().cpu().numpy())
@@ -574,9 +590,9 @@ def _volume(
 def _measure_one(
     x: torch.Tensor, config: MeasureConfig, normals: torch.Tensor | None
 ) -> tuple[torch.Tensor, dict[str, Any]]:
-    c, axes, proj, cands = _principal(x, config)
-    extents = proj.max(dim=0).values - proj.min(dim=0).values
     f = cloud_fields(x, config)
+    c, axes, proj, cands = _principal(x, config, f)
+    extents = proj.max(dim=0).values - proj.min(dim=0).values
     keep = f["keep"]
     n = x.shape[0]
     tau_c, conf = _crease_corrected(f, config)

@@ -73,6 +73,7 @@ class MeasureConfig:
     cloud_refine_points: int = 512  # subsample used by the mirror-plane refinement steps
     cloud_k_symmetry: int = 8  # neighbours of a mirrored point whose local surfaces are tried
     cloud_lateral_cutoff: float = 1.5  # x the neighbour's spacing: lateral offsets beyond are penalised
+    cloud_k_moment: int = 8  # centroid and second moment weight a point by rho_k^2 (its area; 0: equal)
     cloud_k_density: int = 16  # the k-th neighbour distance gives the sample spacing (symmetry cutoff)
     cloud_edge_power: float = 2.0  # area weight (|offset from the mid-surface| / h)^p of edge points ...
     cloud_edge_gate: tuple[float, float] = (0.45, 0.65)  # ... gated in as the point's offset from its
