@@ -14,6 +14,7 @@ AdamW, fixed seed; the validation split is scored every ``eval_every`` steps.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -146,3 +147,35 @@ def train_mapping(train: MappingData, val: MappingData, config: MappingTrainConf
     if out_dir is not None:
         save_weights(out_dir, arrays, cfg)
     return mapper, curves
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m paramcad.semantics.train_mapping --data DIR``: train, save weights and curves."""
+    import argparse
+
+    import torch
+
+    from paramcad.dataset import load
+    from paramcad.semantics.mapping import DEFAULT_MAPPING_DIR
+    from paramcad.semantics.plots import plot_curves
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--out", default=str(DEFAULT_MAPPING_DIR))
+    ap.add_argument("--curves", default="out/semantics/mapping_curves.png")
+    ap.add_argument("--steps", type=int, default=MappingTrainConfig.steps)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    ds = load(args.data)
+    _, curves = train_mapping(mapping_data(ds, "train"), mapping_data(ds, "val"),
+                              MappingTrainConfig(steps=args.steps), out_dir=args.out)
+    plot_curves(curves["step"], {"train L2": curves["train_l2"], "val L2": curves["val_l2"],
+                                 "train boundary (Formula 6)": curves["train_boundary"],
+                                 "val boundary": curves["val_boundary"]}, args.curves,
+                title="semantics -> parameters mapping", ylabel="loss (normalised units)", log=True)
+    print(json.dumps({k: v[-1] for k, v in curves.items()}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
