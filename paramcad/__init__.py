@@ -42,6 +42,8 @@ _LAZY = {
     "measure_mesh": "paramcad.measure",
     "measure_cloud": "paramcad.measure",
     "measure_points": "paramcad.measure",
+    "ReconstructedPart": "paramcad.pipeline",
+    "reconstruct_part": "paramcad.pipeline",
 }
 
 
@@ -75,6 +77,7 @@ __all__ = [
     "ParameterVector",
     "PointCloudError",
     "ReconstructConfig",
+    "ReconstructedPart",
     "SpecError",
     "bounds_for",
     "dataset",
@@ -85,7 +88,9 @@ __all__ = [
     "measure_solid",
     "metrics",
     "read_step",
+    "reconstruct",
     "reconstruct_mesh",
+    "reconstruct_part",
     "write_part_files",
     "write_step",
 ]

@@ -172,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Topic modules that add their own subcommands: each has ``register(subparsers)``
 # and imports its heavy dependencies inside the command functions only.
-_COMMAND_MODULES: tuple[str, ...] = ("paramcad.cli_benchmark", "paramcad.cli_semantics")
+_COMMAND_MODULES: tuple[str, ...] = ("paramcad.cli_benchmark", "paramcad.cli_reconstruct", "paramcad.cli_semantics")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -9,7 +9,7 @@ import numpy as np
 
 from paramcad.io.atomic import atomic_path
 
-__all__ = ["plot_points", "plot_mesh", "plot_bars"]
+__all__ = ["plot_points", "plot_mesh", "plot_bars", "plot_deviation"]
 
 
 def _figure(n_views: int = 3, width: float = 4.0):
@@ -113,3 +113,46 @@ def _save(fig, plt, path: str | Path) -> Path:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return target
+
+
+def plot_deviation(vertices: np.ndarray, faces: np.ndarray, deviation: np.ndarray, path: str | Path,
+                   tolerance: float | None = None, title: str = "") -> Path:
+    """Deviation colour map on a mesh: three views, faces coloured by the largest
+    deviation at their vertices, and a histogram with the tolerance marked.
+
+    vertices : (V, 3) float, mm. faces : (F, 3) int. deviation : (V,) float, mm
+    (e.g. B-Rep to mesh per vertex). tolerance : mm, drawn on the histogram and
+    used as the top of the colour scale (values above it saturate).
+    """
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces, dtype=np.int64)
+    d = np.asarray(deviation, dtype=float)
+    if d.shape != (len(v),):
+        raise ValueError(f"deviation: expected shape ({len(v)},), got {d.shape}")
+    import matplotlib.cm as cm
+    import matplotlib.colors as mcolors
+
+    top = float(tolerance) if tolerance else float(np.nanmax(d)) or 1.0
+    norm = mcolors.Normalize(vmin=0.0, vmax=top)
+    colors = cm.plasma(norm(d[f].max(axis=1)))
+    fig, plt = _figure(4)
+    tris = v[f]
+    for k, (elev, azim) in enumerate(_VIEWS):
+        ax = fig.add_subplot(1, 4, k + 1, projection="3d")
+        ax.add_collection3d(Poly3DCollection(tris, facecolors=colors, edgecolors="none"))
+        ax.view_init(elev=elev, azim=azim)
+        _equal_axes(ax, v)
+    ax = fig.add_subplot(1, 4, 4)
+    ax.hist(d, bins=40, color="#4c72b0")
+    if tolerance:
+        ax.axvline(float(tolerance), color="#c44e52", linestyle="--", label=f"tolerance {tolerance:g} mm")
+        ax.legend(fontsize=7)
+    ax.set_xlabel("deviation (mm)")
+    ax.set_ylabel("mesh vertices")
+    ax.set_yscale("log")
+    fig.colorbar(cm.ScalarMappable(norm=norm, cmap="plasma"), ax=fig.axes[:3], shrink=0.7, label="deviation (mm)")
+    if title:
+        fig.suptitle(f"{title} (max {np.nanmax(d):.4f} mm)")
+    return _save(fig, plt, path)

@@ -65,6 +65,10 @@ class BRepResult:
     segmentation : the final patches (``labels`` maps every mesh face to its
     patch; patch i is ``faces[i]``). faces : the ``TopoDS_Face`` of every
     patch, in patch order. kinds : "plane", "cylinder" or "bspline" per patch.
+    vertex_deviation : (V,) float, mm: for every mesh vertex the largest
+    mesh -> B-Rep distance measured at it (the corner samples of its triangles
+    against their own patch; the figures behind ``report.mesh_to_brep``), the
+    values of the deviation colour map.
     """
 
     solid: Any
@@ -72,6 +76,17 @@ class BRepResult:
     segmentation: Segmentation = field(repr=False)
     faces: tuple[Any, ...] = field(repr=False)
     kinds: tuple[str, ...] = field(repr=False)
+    vertex_deviation: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+
+
+def _vertex_deviation(seg: Segmentation, mesh_faces: np.ndarray, n_vertices: int, d: np.ndarray) -> np.ndarray:
+    """Per-vertex maximum of the corner samples of ``mesh_to_brep`` (7 per triangle, patch order)."""
+    order = np.concatenate([np.asarray(f, dtype=np.int64) for f in seg.patch_faces()])
+    corners = np.asarray(d).reshape(len(order), 7)[:, :3]  # BARYCENTRIC rows 0-2 are the vertices
+    out = np.zeros(n_vertices)
+    np.maximum.at(out, mesh_faces[order].ravel(), corners.ravel())
+    out.flags.writeable = False
+    return out
 
 
 def _invalid_faces(built: BuiltSolid) -> list[int]:
@@ -209,7 +224,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             total=time.perf_counter() - t_start,
         ),
     )
-    return BRepResult(built.solid, report, seg, built.faces, kinds)
+    vdev = _vertex_deviation(seg, topo.faces, len(topo.vertices), m2b[0])
+    return BRepResult(built.solid, report, seg, built.faces, kinds, vdev)
 
 
 def _refine(

@@ -23,6 +23,7 @@ __all__ = ["StepPart", "write_step", "read_step", "step_schema"]
 
 AP242_HEADER = "AP242_MANAGED_MODEL_BASED_3D_ENGINEERING_MIM_LF"
 KEYS_KEY = "paramcad:keys"  # JSON list of the metadata keys, so they can be enumerated on read
+FLOATS_KEY = "paramcad:floats"  # JSON {key: repr(value)}: STEP writes reals with ~12 digits, this is exact
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,34 @@ def _to_shape(solid: Any) -> Any:
     return getattr(solid, "wrapped", solid)
 
 
+def _revolutions_as_bsplines(shape: Any) -> Any:
+    """``shape`` with every surface of revolution converted to a B-spline surface.
+
+    OCCT's STEP writer loses some surfaces of revolution: a radome family part
+    (seed 0) read back with one face contributing nothing, volume -1.9e6
+    instead of 2.1e5 mm^3, and gmsh read the same broken file. Converted
+    first (``ShapeCustom.ConvertToBSpline``, revolutions only), it reads back
+    valid, with volume and area within 2e-7 of the original (BRepGProp, 1e-9).
+    Shapes without such faces are returned unchanged.
+    """
+    from OCP.BRep import BRep_Tool
+    from OCP.Geom import Geom_SurfaceOfRevolution
+    from OCP.ShapeCustom import ShapeCustom
+    from OCP.TopAbs import TopAbs_FACE
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopoDS import TopoDS
+
+    exp = TopExp_Explorer(shape, TopAbs_FACE)
+    while exp.More():
+        surf = BRep_Tool.Surface_s(TopoDS.Face(exp.Current()))
+        base = getattr(surf, "BasisSurface", None)  # trimmed / offset wrappers
+        if isinstance(surf, Geom_SurfaceOfRevolution) or isinstance(base() if base else None,
+                                                                     Geom_SurfaceOfRevolution):
+            return ShapeCustom.ConvertToBSpline_s(shape, False, True, False, False)
+        exp.Next()
+    return shape
+
+
 def _new_document() -> Any:
     from OCP.TCollection import TCollection_ExtendedString
     from OCP.TDocStd import TDocStd_Document
@@ -61,9 +90,11 @@ def _new_document() -> Any:
 def write_step(solid: Any, path: str | Path, name: str = "part", metadata: Mapping[str, Any] | None = None) -> Path:
     """Write ``solid`` as STEP AP242 with ``metadata`` stored as named data.
 
-    Numbers are stored as reals, integers as integers, booleans as 0/1
-    integers with a ``bool:`` marker, everything else as JSON strings, so
-    ``read_step`` returns the same values. The write is atomic.
+    Numbers are stored as reals (plus their exact repr, STEP keeps ~12
+    digits), integers as integers, booleans with a ``bool:`` marker, everything
+    else as JSON strings, so ``read_step`` returns the same values. Surfaces of
+    revolution are written as B-splines (see ``_revolutions_as_bsplines``).
+    The write is atomic.
     """
     from OCP.IFSelect import IFSelect_RetDone
     from OCP.Interface import Interface_Static
@@ -77,6 +108,7 @@ def write_step(solid: Any, path: str | Path, name: str = "part", metadata: Mappi
     shape = _to_shape(solid)
     if shape is None or shape.IsNull():
         raise GeometryError("write_step: the shape is empty")
+    shape = _revolutions_as_bsplines(shape)
     doc = _new_document()
     tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
     label = tool.AddShape(shape, False)
@@ -84,6 +116,9 @@ def write_step(solid: Any, path: str | Path, name: str = "part", metadata: Mappi
     data = TDataStd_NamedData.Set_s(label)
     metadata = dict(metadata or {})
     data.SetString(TCollection_ExtendedString(KEYS_KEY), TCollection_ExtendedString(json.dumps(list(metadata))))
+    exact = {str(k): repr(float(v)) for k, v in metadata.items()
+             if isinstance(v, float) and not isinstance(v, bool) and math.isfinite(v)}
+    data.SetString(TCollection_ExtendedString(FLOATS_KEY), TCollection_ExtendedString(json.dumps(exact)))
     for key, value in metadata.items():
         k = TCollection_ExtendedString(str(key))
         if isinstance(value, bool):
@@ -173,11 +208,15 @@ def _named_data(data: Any) -> dict[str, Any]:
     if not data.HasString(E(KEYS_KEY)):
         return {}
     keys = json.loads(data.GetString(E(KEYS_KEY)).ToExtString())
+    exact = json.loads(data.GetString(E(FLOATS_KEY)).ToExtString()) if data.HasString(E(FLOATS_KEY)) else {}
     out: dict[str, Any] = {}
     for key in keys:
         k = E(key)
         if data.HasReal(k):
-            out[key] = float(data.GetReal(k))
+            real = float(data.GetReal(k))
+            # the exact value, unless another tool changed the real since (then the real wins)
+            full = float(exact[key]) if key in exact else real
+            out[key] = full if abs(full - real) <= 1e-9 * max(abs(real), 1e-300) else real
         elif data.HasInteger(k):
             out[key] = int(data.GetInteger(k))
         elif data.HasString(k):

@@ -17,7 +17,9 @@ lagrange nor torch; they load when first used.
 
 from __future__ import annotations
 
+import sys
 import time
+import types
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -85,6 +87,7 @@ def reconstruct_mesh(
     points: Any,
     config: ReconstructConfig = ReconstructConfig(),
     targets: OptimiseTargets | None = None,
+    normals: Any | None = None,
 ) -> MeshResult:
     """Points -> watertight outward mesh (paper section II.D).
 
@@ -92,6 +95,9 @@ def reconstruct_mesh(
     config  : :class:`ReconstructConfig`
     targets : :class:`OptimiseTargets` for Formulas 12-15; None (or no active
               term) skips the optimisation
+    normals : (n, 3) float, outward normals of the points (e.g. from the
+              generator or a sampled ground truth); None estimates them by PCA.
+              Given normals are normalised and filtered with the points.
     Returns :class:`MeshResult`. ``report`` keys: ``n_input``, ``n_kept``,
     ``n_outliers``, ``normals`` (orientation info), ``poisson`` (vertex/face
     counts, components, hole filling), ``optimise`` (initial/final terms,
@@ -112,12 +118,22 @@ def reconstruct_mesh(
         )
     pts = validate_points(points, "points", min_points=config.min_points)
     report["n_input"] = int(pts.shape[0])
+    given = None
+    if normals is not None:
+        given = validate_points(normals, "normals")
+        if given.shape != pts.shape:
+            raise PointCloudError(f"normals: shape {given.shape} does not match points {pts.shape}")
+        length = np.linalg.norm(given, axis=1, keepdims=True)
+        if (length < 1e-12).any():
+            raise PointCloudError(f"normals: {int((length < 1e-12).sum())} zero-length normals")
+        given = given / length
 
     t = time.perf_counter()
     if config.outliers.enabled:
         keep = density_outlier_mask(pts, config.outliers.k, config.outliers.n_sigma,
                                     config.outliers.min_ratio)
         pts = pts[keep]
+        given = None if given is None else given[keep]
     seconds["outliers"] = time.perf_counter() - t
     report["n_kept"] = int(pts.shape[0])
     report["n_outliers"] = report["n_input"] - report["n_kept"]
@@ -128,15 +144,19 @@ def reconstruct_mesh(
         )
 
     t = time.perf_counter()
-    normals, ninfo = estimate_normals(pts, k=config.normals.k, orient_k=config.normals.orient_k,
+    if given is None:
+        nrm, ninfo = estimate_normals(pts, k=config.normals.k, orient_k=config.normals.orient_k,
                                       gamma=config.normals.gamma)
+        report["normals"] = {"source": "pca", "components": ninfo["components"],
+                             "flipped_components": ninfo["flipped_components"]}
+    else:
+        nrm = given
+        report["normals"] = {"source": "given"}
     seconds["normals"] = time.perf_counter() - t
-    report["normals"] = {"components": ninfo["components"],
-                         "flipped_components": ninfo["flipped_components"]}
 
     t = time.perf_counter()
     pc = config.poisson
-    v, f = screened_poisson(pts, normals, pc.depth, pc.point_weight, pc.samples_per_node)
+    v, f = screened_poisson(pts, nrm, pc.depth, pc.point_weight, pc.samples_per_node)
     prep: dict[str, Any] = {"raw_vertices": int(v.shape[0]), "raw_faces": int(f.shape[0])}
     if pc.keep_largest:
         v, f, cinfo = largest_component(v, f)
@@ -188,3 +208,16 @@ def reconstruct_mesh(
     if cc.raise_on_failure:
         raise_if_failed(rep, "reconstructed mesh")
     return MeshResult(v, f, report)
+
+
+class _CallableModule(types.ModuleType):
+    """``paramcad.reconstruct`` is both this subpackage and the one-call pipeline:
+    ``paramcad.reconstruct(points)`` runs :func:`paramcad.pipeline.reconstruct_part`."""
+
+    def __call__(self, points: Any, *args: Any, **kwargs: Any) -> Any:
+        from paramcad.pipeline import reconstruct_part  # lazy: pipeline imports this package
+
+        return reconstruct_part(points, *args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -1,0 +1,348 @@
+"""``paramcad benchmark reconstruct``: points -> mesh -> B-Rep -> STEP on family parts.
+
+Evaluation set (fixed): for every family in ``generators.FAMILIES``, parts with
+seeds ``EVAL_SEED + i`` (i < ``--per-family``), built as
+:func:`paramcad.parts.make_part` builds them (:func:`ground_truth_solid`); each sampled with
+:func:`paramcad.sampling.sample_solid` (seed = part seed, tessellation
+deflection ``GT_DEFLECTION``) at every ``--points`` size. Every (part, size)
+runs in a child process with a wall-clock limit and writes its own JSON
+(atomically), so a rerun skips what is done and a hung or crashed case is
+recorded, not lost.
+
+Per case: watertight (the reconstruct stage's checks all pass), valid closed
+solid (BRepCheck valid, one solid, closed, no free edges), Hausdorff(B-Rep,
+mesh) <= 0.05 mm, patch counts, the one-sided distance from the B-Rep to the
+family's true surface (samples on the B-Rep tessellation -> exact distance to
+a fine tessellation of the ground truth) beside the Chamfer sampling floor at
+that size (:func:`paramcad.metrics.sampling_floor_mesh`), whether gmsh (a
+second STEP reader with its own OCCT) imports the written STEP as a volume,
+and seconds per stage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing as mp
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["EVAL_SEED", "GT_DEFLECTION", "register", "evaluation_set", "ground_truth_solid", "run_case", "summarise",
+           "markdown", "run_benchmark", "gmsh_imports_volume"]
+
+EVAL_SEED = 4000          # seeds of the evaluation parts: EVAL_SEED, EVAL_SEED + 1, ...
+GT_DEFLECTION = 0.02      # mm, tessellation of the ground truth for distances and sampling
+B_REP_DEFLECTION = 0.02   # mm, tessellation of the fitted B-Rep for the distance to the truth
+TRUTH_SAMPLES = 20_000    # points on the B-Rep for the one-sided distance
+TARGETS = {"watertight": 1.0, "valid_solid": 0.98, "hausdorff_ok": 0.95, "gmsh_ok": 1.0, "seconds_2048": 10.0}
+
+
+def register(bsub: argparse._SubParsersAction) -> None:
+    s = bsub.add_parser("reconstruct", help="points -> mesh -> B-Rep -> STEP on family parts (issue 4 table)")
+    s.add_argument("--out", required=True, help="results folder (per-case JSON, STEP, results.json/.md/.png)")
+    s.add_argument("--per-family", type=int, default=10, help="parts per family (fixed seeds from 4000)")
+    s.add_argument("--points", type=int, nargs="+", default=[2048, 25000], help="cloud sizes")
+    s.add_argument("--families", nargs="*", default=None, help="subset of families (default: all)")
+    s.add_argument("--timeout", type=float, default=600.0, help="seconds per case before it is recorded as timed out")
+    s.add_argument("--given-normals", action="store_true", help="use the sampled true normals instead of PCA")
+    s.set_defaults(func=_cmd)
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    result = run_benchmark(args.out, args.per_family, args.points, args.families, args.timeout, args.given_normals)
+    print(result["markdown"])
+    return 0
+
+
+def evaluation_set(per_family: int, families: Sequence[str] | None = None) -> list[tuple[str, int]]:
+    """(family, seed) of the fixed evaluation set, family-major in FAMILIES order."""
+    from generators import FAMILIES
+
+    names = list(FAMILIES) if not families else [f for f in FAMILIES if f in set(families)]
+    return [(f, EVAL_SEED + i) for i in range(per_family) for f in names]
+
+
+def ground_truth_solid(family: str, seed: int) -> Any:
+    """The solid of ``paramcad.parts.make_part(family, seed)`` (same sampler, same
+    ``np.random.default_rng(seed)``), without its measurement and labels."""
+    from generators import get_family
+
+    fam = get_family(family)
+    return fam.build(fam.sample(np.random.default_rng(seed)))
+
+
+def _preload() -> None:
+    """Import everything a case needs before forking, so every child runs the
+    same code as the parent even while the working tree changes."""
+    import build123d  # noqa: F401
+    import gmsh  # noqa: F401
+
+    import generators  # noqa: F401
+    import paramcad.brep  # noqa: F401
+    import paramcad.io.step  # noqa: F401
+    import paramcad.metrics  # noqa: F401
+    import paramcad.reconstruct  # noqa: F401
+    import paramcad.sampling  # noqa: F401
+
+
+def gmsh_imports_volume(step_path: str | Path) -> bool:
+    """True when gmsh (its own OCCT build) imports the STEP file with at least one volume."""
+    import gmsh
+
+    gmsh.initialize(interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.occ.importShapes(str(step_path))
+        gmsh.model.occ.synchronize()
+        return len(gmsh.model.getEntities(3)) >= 1
+    except Exception:
+        return False
+    finally:
+        gmsh.finalize()
+
+
+def _truth_distance(brep_solid: Any, gt_v: np.ndarray, gt_f: np.ndarray, seed: int) -> dict[str, float]:
+    from paramcad.metrics import distance_stats, point_to_surface
+    from paramcad.sampling import sample_surface, tessellate
+
+    bv, bf = tessellate(brep_solid, deflection=B_REP_DEFLECTION)
+    pts, _, _ = sample_surface(bv, bf, TRUTH_SAMPLES, np.random.default_rng(seed))
+    d = point_to_surface(pts, gt_v, gt_f)
+    return {k: float(v) for k, v in distance_stats(d).items()}
+
+
+def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_normals: bool = False) -> dict[str, Any]:
+    """One (part, size): reconstruct, fit, write STEP, check with gmsh, measure distances."""
+    from paramcad.brep import fit_brep
+    from paramcad.errors import GeometryError, PointCloudError
+    from paramcad.io.step import read_step, write_step
+    from paramcad.metrics import sampling_floor_mesh
+    from paramcad.reconstruct import reconstruct_mesh
+    from paramcad.sampling import sample_surface, tessellate
+
+    rec: dict[str, Any] = {"family": family, "seed": seed, "points": n_points, "given_normals": given_normals,
+                           "watertight": False, "valid_solid": False, "hausdorff_ok": False, "gmsh_ok": False,
+                           "stage_failed": None, "error": None, "seconds": {}}
+    sec = rec["seconds"]
+    t = time.perf_counter()
+    solid = ground_truth_solid(family, seed)
+    gt_v, gt_f = tessellate(solid, deflection=GT_DEFLECTION)
+    pts, nrm, _ = sample_surface(gt_v, gt_f, n_points, np.random.default_rng(seed))
+    rec["floor_chamfer"] = sampling_floor_mesh(gt_v, gt_f, n_points, trials=3, seed=seed)[0]
+    sec["ground_truth"] = time.perf_counter() - t
+    t = time.perf_counter()
+    try:
+        mesh = reconstruct_mesh(pts, normals=nrm if given_normals else None)
+    except (GeometryError, PointCloudError) as exc:
+        sec["mesh"] = time.perf_counter() - t
+        rec.update(stage_failed="mesh", error=str(exc)[:300])
+        return rec
+    sec["mesh"] = time.perf_counter() - t
+    rec["watertight"] = not mesh.report["checks"]["failed"]
+    rec["mesh_faces"] = int(len(mesh.faces))
+    t = time.perf_counter()
+    try:
+        brep = fit_brep(mesh.vertices, mesh.faces)
+    except GeometryError as exc:
+        sec["brep"] = time.perf_counter() - t
+        rec.update(stage_failed="brep", error=str(exc)[:300])
+        return rec
+    sec["brep"] = time.perf_counter() - t
+    r = brep.report
+    rec.update(valid_solid=bool(r.valid and r.closed and r.n_solids == 1 and r.n_free_edges == 0),
+               hausdorff=float(r.hausdorff), hausdorff_ok=bool(r.hausdorff <= r.tolerance), met=bool(r.met),
+               n_patches=r.n_patches, n_planes=r.n_planes, n_cylinders=r.n_cylinders, n_bspline=r.n_bspline,
+               volume_error=float(r.volume_error), area_error=float(r.area_error), rounds=r.rounds,
+               brep_stages={k: float(getattr(r.seconds, k)) for k in ("segment", "fit", "assemble", "check")})
+    t = time.perf_counter()
+    step = Path(out_dir) / "step" / f"{family}-{seed:04d}-{n_points}.step"
+    write_step(brep.solid, step, name=f"{family}-{seed:04d}", metadata={"family": family, "seed": seed,
+                                                                         "points": n_points})
+    rec["step_reads_back"] = read_step(step).metadata.get("seed") == seed
+    rec["gmsh_ok"] = gmsh_imports_volume(step)
+    sec["step"] = time.perf_counter() - t
+    t = time.perf_counter()
+    rec["to_truth"] = _truth_distance(brep.solid, gt_v, gt_f, seed)
+    sec["to_truth"] = time.perf_counter() - t
+    return rec
+
+
+def _child(args: tuple, path: str) -> None:
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from paramcad.io.atomic import write_json_atomic
+
+    try:
+        rec = run_case(*args)
+    except Exception as exc:  # recorded per case: the benchmark reports crashes, it does not hide them
+        rec = {"family": args[0], "seed": args[1], "points": args[2], "stage_failed": "crash",
+               "error": f"{type(exc).__name__}: {exc}"[:300], "trace": traceback.format_exc()[-2000:],
+               "watertight": False, "valid_solid": False, "hausdorff_ok": False, "gmsh_ok": False, "seconds": {}}
+    write_json_atomic(path, rec)
+
+
+def _run_with_limit(args: tuple, path: Path, timeout: float) -> dict[str, Any]:
+    import json
+
+    from paramcad.io.atomic import write_json_atomic
+
+    t = time.perf_counter()
+    proc = mp.get_context("fork").Process(target=_child, args=(args, str(path)))
+    proc.start()
+    proc.join(timeout)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+    if not path.exists():
+        rec = {"family": args[0], "seed": args[1], "points": args[2], "watertight": False, "valid_solid": False,
+               "hausdorff_ok": False, "gmsh_ok": False, "seconds": {},
+               "stage_failed": "timeout" if proc.exitcode in (None, -9) else "crash",
+               "error": f"no result after {time.perf_counter() - t:.0f} s (exit code {proc.exitcode})"}
+        write_json_atomic(path, rec)
+    rec = json.loads(path.read_text())
+    return rec
+
+
+def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = (2048, 25000),
+                  families: Sequence[str] | None = None, timeout: float = 600.0,
+                  given_normals: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) the benchmark; write results.json, results.md and results.png under ``out``."""
+    from tqdm import tqdm
+
+    from paramcad.io.atomic import write_json_atomic, write_text_atomic
+
+    out = Path(out)
+    (out / "cases").mkdir(parents=True, exist_ok=True)
+    _preload()
+    tag = "-given" if given_normals else ""
+    # round-robin (part index, size, family): a run stopped early still covers every family and size
+    ev = evaluation_set(per_family, families)
+    n_fam = len({f for f, _ in ev})
+    cases = [(f, s, n) for i in range(per_family) for n in sizes for f, s in ev[i * n_fam:(i + 1) * n_fam]]
+    records = []
+    wall = time.perf_counter()
+    for fam, seed, n in tqdm(cases, desc="reconstruct benchmark", unit="case", disable=not progress):
+        path = out / "cases" / f"{fam}-{seed:04d}-{n}{tag}.json"
+        if path.exists():
+            import json
+
+            records.append(json.loads(path.read_text()))
+            continue
+        records.append(_run_with_limit((fam, seed, n, str(out), given_normals), path, timeout))
+    rows = summarise(records)
+    text = markdown(rows)
+    write_json_atomic(out / "results.json", {"records": records, "summary": rows, "targets": TARGETS,
+                                             "per_family": per_family, "sizes": list(sizes),
+                                             "given_normals": given_normals,
+                                             "wall_seconds_this_run": time.perf_counter() - wall})
+    write_text_atomic(out / "results.md", text)
+    _plot(records, out / "results.png")
+    return {"summary": rows, "markdown": text, "records": records}
+
+
+def _share(recs: Sequence[Mapping[str, Any]], key: str) -> float:
+    return float(np.mean([bool(r.get(key)) for r in recs])) if recs else float("nan")
+
+
+def _median(values: Iterable[float]) -> float:
+    v = [x for x in values if x is not None and math.isfinite(x)]
+    return float(np.median(v)) if v else float("nan")
+
+
+def summarise(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (family, points) plus an ``all`` row per size: shares, medians, failures."""
+    groups: dict[tuple[str, int], list[Mapping[str, Any]]] = {}
+    for r in records:
+        groups.setdefault((r["family"], int(r["points"])), []).append(r)
+        groups.setdefault(("all", int(r["points"])), []).append(r)
+    rows = []
+    for (fam, n), recs in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0] == "all", kv[0][0])):
+        done = [r for r in recs if r.get("n_patches") is not None]
+        fails: dict[str, int] = {}
+        for r in recs:
+            if r.get("stage_failed"):
+                fails[r["stage_failed"]] = fails.get(r["stage_failed"], 0) + 1
+        total = [sum(v for k, v in r.get("seconds", {}).items() if k in ("mesh", "brep")) for r in done]
+        rows.append({
+            "family": fam, "points": n, "parts": len(recs),
+            "watertight": _share(recs, "watertight"), "valid_solid": _share(recs, "valid_solid"),
+            "hausdorff_ok": _share(recs, "hausdorff_ok"), "gmsh_ok": _share(recs, "gmsh_ok"),
+            "patches_median": _median(r["n_patches"] for r in done),
+            "patches_max": max((r["n_patches"] for r in done), default=float("nan")),
+            "hausdorff_median": _median(r.get("hausdorff") for r in done),
+            "to_truth_mean": _median(r["to_truth"]["mean"] for r in done if "to_truth" in r),
+            "to_truth_max": _median(r["to_truth"]["max"] for r in done if "to_truth" in r),
+            "floor_chamfer": _median(r.get("floor_chamfer") for r in recs),
+            "s_mesh": _median(r["seconds"].get("mesh") for r in recs),
+            "s_brep": _median(r["seconds"].get("brep") for r in done),
+            "s_total": _median(total),
+            "failures": ", ".join(f"{k} {v}" for k, v in sorted(fails.items())) or "-",
+        })
+    return rows
+
+
+def _f(x: Any, fmt: str) -> str:
+    return "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+def markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The results table (Markdown)."""
+    head = ("| family | points | parts | watertight | valid closed solid | Hausdorff ≤ 0.05 | gmsh import | "
+            "patches median / max | Hausdorff median mm | B-Rep→truth mean / max mm (median) | "
+            "Chamfer floor mm | s mesh / B-Rep / total (median) | failed at |")
+    lines = [head, "|" + "---|" * 13]
+    for r in rows:
+        pct = lambda k: _f(100 * r[k], ".0f") + "%"  # noqa: E731
+        lines.append(
+            f"| {r['family']} | {r['points']} | {r['parts']} | {pct('watertight')} | {pct('valid_solid')} | "
+            f"{pct('hausdorff_ok')} | {pct('gmsh_ok')} | {_f(r['patches_median'], '.0f')} / "
+            f"{_f(r['patches_max'], '.0f')} | {_f(r['hausdorff_median'], '.3f')} | "
+            f"{_f(r['to_truth_mean'], '.3f')} / {_f(r['to_truth_max'], '.3f')} | {_f(r['floor_chamfer'], '.2f')} | "
+            f"{_f(r['s_mesh'], '.1f')} / {_f(r['s_brep'], '.1f')} / {_f(r['s_total'], '.1f')} | {r['failures']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot(records: Sequence[Mapping[str, Any]], path: Path) -> Path:
+    """Two panels: how far each case got (stage reached) and Hausdorff vs seconds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from paramcad.io.atomic import atomic_path
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
+    sizes = sorted({int(r["points"]) for r in records})
+    stages = ["mesh failed", "B-Rep failed", "solid, > 0.05 mm", "solid, ≤ 0.05 mm", "timeout/crash"]
+    for k, n in enumerate(sizes):
+        rs = [r for r in records if int(r["points"]) == n]
+        counts = [sum(r.get("stage_failed") == "mesh" for r in rs), sum(r.get("stage_failed") == "brep" for r in rs),
+                  sum(r.get("n_patches") is not None and not r.get("hausdorff_ok") for r in rs),
+                  sum(bool(r.get("hausdorff_ok")) for r in rs),
+                  sum(r.get("stage_failed") in ("timeout", "crash") for r in rs)]
+        left = 0
+        for j, c in enumerate(counts):
+            a.barh(k, c, left=left, color=plt.cm.tab10(j), label=stages[j] if k == 0 else None)
+            left += c
+        done = [r for r in rs if r.get("hausdorff") is not None]
+        b.scatter([sum(r["seconds"].get(s, 0) for s in ("mesh", "brep")) for r in done],
+                  [r["hausdorff"] for r in done], label=f"{n} points", s=14)
+    a.set_yticks(range(len(sizes)), labels=[f"{n} pts" for n in sizes])
+    a.set_xlabel("cases")
+    a.legend(fontsize=7)
+    a.set_title("how far each case got")
+    b.axhline(0.05, color="k", linestyle="--", linewidth=0.8)
+    b.set_xlabel("seconds (mesh + B-Rep)")
+    b.set_ylabel("Hausdorff(B-Rep, mesh) mm")
+    b.set_yscale("log")
+    b.legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    return path

@@ -1,0 +1,289 @@
+"""The one-call pipeline and its part object: ``paramcad.reconstruct(points)``.
+
+Default run (cheap): the callable subpackage, the part object on small gmsh
+meshes of build123d solids (valid closed solid, Hausdorff <= 0.05 mm, STEP
+round trip with metadata, gmsh as a second reader), STEP round trips of
+family solids, bad inputs. ``-m slow``: the full chain on point clouds,
+family parts through the B-Rep stage.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import types
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
+
+import paramcad
+from paramcad.errors import FileFormatError, GeometryError, PointCloudError
+from paramcad.pipeline import PipelineConfig, ReconstructedPart, reconstruct_part
+
+gmsh = pytest.importorskip("gmsh")
+
+PARAMS = {"length": 40.0, "curvature": 0.0, "thickness": 5.0, "symmetry": 1.0, "volume": 20.0, "local_thickness": 6.0}
+
+
+# ----------------------------------------------------------- the callable module
+
+
+def test_reconstruct_is_both_the_subpackage_and_the_pipeline(monkeypatch):
+    import paramcad.pipeline as pipeline
+    import paramcad.reconstruct as sub
+
+    assert sub is paramcad.reconstruct and isinstance(sub, types.ModuleType) and callable(sub)
+    assert paramcad.reconstruct.reconstruct_mesh is sub.reconstruct_mesh  # stages still reachable
+    assert callable(paramcad.reconstruct.ReconstructConfig)
+    seen = {}
+
+    def fake(points, *args, **kwargs):
+        seen.update(points=points, args=args, kwargs=kwargs)
+        return "part"
+
+    monkeypatch.setattr(pipeline, "reconstruct_part", fake)
+    cfg = PipelineConfig(measure_parameters=False)
+    assert paramcad.reconstruct("pts", None, cfg, name="x") == "part"
+    assert seen == {"points": "pts", "args": (None, cfg), "kwargs": {"name": "x"}}
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.zeros((0, 3)), "empty"),
+    (np.full((500, 3), np.nan), "non-finite"),
+    (np.zeros((500, 2)), "shape"),
+    (np.random.default_rng(0).normal(size=(50, 3)), "at least"),
+])
+def test_bad_clouds_raise_through_the_real_pipeline(bad, match):
+    with pytest.raises(PointCloudError, match=match):
+        paramcad.reconstruct(bad)
+
+
+def test_bad_normals_raise():
+    from paramcad.reconstruct import _analytic as A
+
+    p, n, _ = A.sphere(300)
+    with pytest.raises(PointCloudError, match="does not match"):
+        reconstruct_part(p, n[:10])
+    with pytest.raises(PointCloudError, match="zero-length"):
+        reconstruct_part(p, np.zeros_like(p))
+
+
+def test_pipeline_config_is_frozen_and_holds_paper_defaults():
+    import dataclasses
+
+    c = PipelineConfig()
+    assert c.reconstruct.poisson.depth == 12 and c.brep.tolerance == 0.05
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.measure_parameters = False  # type: ignore[misc]
+
+
+# ----------------------------------------------------------- the part object
+
+
+@functools.lru_cache(maxsize=None)
+def _block(dx: float, dy: float, dz: float, hole: float):
+    """A block with a rectangular pocket through it (planes only: fast to fit, exact answer)."""
+    import build123d as bd
+
+    return bd.Box(dx, dy, dz) - bd.Box(hole * dx, hole * dy, dz)
+
+
+@functools.lru_cache(maxsize=None)
+def _block_part(dx: float, dy: float, dz: float, hole: float) -> ReconstructedPart:
+    from paramcad.brep.meshing import gmsh_mesh
+
+    v, f = gmsh_mesh(_block(dx, dy, dz, hole), 4.0)
+    return _part_from_mesh(v, f, name=f"block-{dx:g}", category="appliance", labels=("pocket", "flat_base"))
+
+
+def _part_from_mesh(v: np.ndarray, f: np.ndarray, **meta) -> ReconstructedPart:
+    """A part object from the B-Rep stage on a given mesh (the mesh stage skipped)."""
+    from paramcad.brep import fit_brep
+    from paramcad.reconstruct import MeshResult
+
+    brep = fit_brep(v, f)
+    return ReconstructedPart(MeshResult(v, f, {"checks": {"failed": []}}), brep, dict(PARAMS),
+                             {"mesh": 0.0, "brep": brep.report.seconds.total, "measure": 0.0,
+                              "total": brep.report.seconds.total}, **meta)
+
+
+def _gmsh_volumes(path) -> int:
+    gmsh.initialize(interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.occ.importShapes(str(path))
+        gmsh.model.occ.synchronize()
+        return len(gmsh.model.getEntities(3))
+    finally:
+        gmsh.finalize()
+
+
+def _check_step_round_trip(part: ReconstructedPart, path) -> None:
+    from paramcad.brep.check import topology_status, volume_area
+    from paramcad.io.step import read_step, step_schema
+
+    part.export_step(path, metadata={"note": "test", "count": 3, "flag": True})
+    assert step_schema(path).startswith("AP242")
+    back = read_step(path)
+    assert back.name == part.name
+    assert back.metadata == part.metadata({"note": "test", "count": 3, "flag": True})  # exactly
+    assert back.metadata["labels"] == list(part.labels) and back.metadata.get("category") == part.category
+    for k, v in part.parameters.items():
+        assert back.metadata[k] == v
+    vol0, area0 = volume_area(part.solid)
+    vol1, area1 = volume_area(back.shape)
+    assert vol1 == pytest.approx(vol0, rel=1e-6) and area1 == pytest.approx(area0, rel=1e-6)
+    valid, n_solids, _, n_free, closed = topology_status(back.shape)
+    assert valid and closed and n_solids == 1 and n_free == 0
+    assert _gmsh_volumes(path) == 1  # a second, independent reader
+
+
+@settings(max_examples=2, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(dx=st.sampled_from([30.0, 42.0, 55.0]), dy=st.sampled_from([20.0, 27.0]),
+       dz=st.sampled_from([8.0, 15.0]), hole=st.sampled_from([0.3, 0.5]))
+@example(dx=30.0, dy=20.0, dz=8.0, hole=0.3)
+def test_part_object_on_blocks(tmp_path, dx, dy, dz, hole):
+    from paramcad.io.meshes import read_mesh
+
+    part = _block_part(dx, dy, dz, hole)
+    v, f = part.mesh.vertices, part.mesh.faces
+    rep = part.fit_report
+    # a valid closed solid within 0.05 mm of the mesh, and of the exact block
+    assert rep.valid and rep.closed and rep.n_solids == 1 and rep.n_free_edges == 0, rep.summary()
+    assert rep.hausdorff <= 0.05 and rep.met, rep.summary()
+    true_volume = dx * dy * dz * (1 - hole * hole)
+    assert rep.volume_brep == pytest.approx(true_volume, rel=1e-4)
+    # deviation colour map values: one per mesh vertex, consistent with the report
+    assert part.deviation.shape == (len(v),)
+    assert part.deviation.max() == pytest.approx(rep.mesh_to_brep.max, abs=1e-12) or \
+        part.deviation.max() <= rep.mesh_to_brep.max
+    sub = tmp_path / f"{dx:g}-{dy:g}-{dz:g}-{hole:g}"
+    _check_step_round_trip(part, sub / "p.step")
+    # report is JSON and says what was measured
+    rep_json = json.loads(json.dumps(part.report()))
+    assert rep_json["brep"]["n_patches"] == rep.n_patches and rep_json["brep"]["met"] is True
+    assert rep_json["parameters"] == PARAMS and rep_json["labels"] == ["pocket", "flat_base"]
+    assert sum(rep_json["brep"]["mesh_to_brep"]["histogram"]) == rep.mesh_to_brep.n_points
+    # mesh exports read back as the same closed mesh
+    for suffix in (".stl", ".ply"):
+        getattr(part, f"export_{suffix[1:]}")(sub / f"m{suffix}")
+        v2, f2 = read_mesh(sub / f"m{suffix}", require_closed=True)
+        assert len(f2) == len(f)
+    part.export_3mf(sub / "m.3mf")
+    assert (sub / "m.3mf").stat().st_size > 0
+
+
+def test_deviation_plot(tmp_path):
+    from paramcad.viz import plot_deviation
+
+    part = _block_part(30.0, 20.0, 8.0, 0.3)
+    v, f = part.mesh.vertices, part.mesh.faces
+    out = plot_deviation(v, f, part.deviation, tmp_path / "dev.png", tolerance=0.05, title="block")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="deviation"):
+        plot_deviation(v, f, part.deviation[:-1], tmp_path / "bad.png")
+    assert not (tmp_path / "bad.png").exists()
+
+
+def test_step_with_no_solid_and_half_written_files(tmp_path, monkeypatch):
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeVertex
+    from OCP.gp import gp_Pnt
+
+    from paramcad.io.step import read_step, write_step
+
+    write_step(BRepBuilderAPI_MakeVertex(gp_Pnt(0, 0, 0)).Vertex(), tmp_path / "vertex.step")
+    with pytest.raises(FileFormatError, match="no solid"):
+        read_step(tmp_path / "vertex.step")
+    good = tmp_path / "vertex.step"
+    text = good.read_text()
+    (tmp_path / "trunc.step").write_text(text[: len(text) // 3])
+    with pytest.raises(FileFormatError):
+        read_step(tmp_path / "trunc.step")
+    from OCP.TopoDS import TopoDS_Shape
+
+    with pytest.raises(GeometryError, match="empty"):
+        write_step(TopoDS_Shape(), tmp_path / "null.step")
+    assert not (tmp_path / "null.step").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp files left
+
+
+# ----------------------------------------------------------- family solids: STEP round trip
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(values=st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=1, max_size=6))
+def test_step_metadata_floats_are_exact(tmp_path, values):
+    """STEP writes reals with ~12 digits; every float must still come back bit for bit."""
+    from paramcad.io.step import read_step, write_step
+
+    meta = {f"x{i}": v for i, v in enumerate(values)}
+    path = tmp_path / "floats.step"
+    write_step(_block(10.0, 10.0, 10.0, 0.5), path, name="floats", metadata=meta)
+    assert read_step(path).metadata == meta
+
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(family=st.sampled_from(["device_shell", "motor_can", "radome", "control_knob", "mounting_bracket",
+                               "flanged_bracket", "hub_cap"]), seed=st.integers(0, 10_000))
+def test_family_solid_step_round_trip(tmp_path, family, seed):
+    from generators import get_family
+
+    from paramcad.brep.check import topology_status, volume_area
+    from paramcad.io.step import read_step, write_step
+
+    fam = get_family(family)
+    params = fam.sample(np.random.default_rng(seed))
+    solid = fam.build(params)
+    meta = {"category": fam.category, "family": family, "seed": seed, **PARAMS, "labels": ["a", "b"],
+            "features": {"holes": [1.5, 2.5], "name": "x"}}
+    path = tmp_path / f"{family}-{seed}.step"
+    write_step(solid, path, name=f"{family}-{seed}", metadata=meta)
+    back = read_step(path)
+    assert back.metadata == meta and back.name == f"{family}-{seed}"
+    v0, a0 = volume_area(solid.wrapped, eps=1e-9)  # 1e-7 is not enough for 1e-6 on surfaces of revolution
+    v1, a1 = volume_area(back.shape, eps=1e-9)
+    assert v1 == pytest.approx(v0, rel=1e-6) and a1 == pytest.approx(a0, rel=1e-6)
+    assert topology_status(back.shape)[0]
+    assert _gmsh_volumes(path) == 1
+
+
+# ----------------------------------------------------------- slow: the full chain
+
+
+@pytest.mark.slow
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(family=st.sampled_from(["device_shell", "motor_can", "radome", "control_knob", "mounting_bracket",
+                               "flanged_bracket", "hub_cap"]), seed=st.integers(0, 10_000))
+def test_family_part_brep_from_gmsh_mesh(tmp_path, family, seed):
+    """The B-Rep stage on a fine mesh of a family part: valid closed solid within 0.05 mm, STEP round trip."""
+    from generators import get_family
+
+    from paramcad.brep.meshing import gmsh_mesh
+
+    fam = get_family(family)
+    solid = fam.build(fam.sample(np.random.default_rng(seed)))
+    v, f = gmsh_mesh(solid, 3.0, 40, extend_from_boundary=False)
+    part = _part_from_mesh(v, f, name=f"{family}-{seed}", category=fam.category)
+    rep = part.fit_report
+    assert rep.valid and rep.closed and rep.n_solids == 1 and rep.n_free_edges == 0, rep.summary()
+    assert rep.hausdorff <= 0.05, rep.summary()
+    _check_step_round_trip(part, tmp_path / "p.step")
+
+
+@pytest.mark.slow
+def test_full_chain_on_a_sphere_cloud(tmp_path):
+    from paramcad.reconstruct import _analytic as A
+
+    p, n, dist = A.sphere(2048)
+    part = paramcad.reconstruct(p, n, name="sphere", category="electronics", labels=("round",))
+    assert isinstance(part, ReconstructedPart)
+    rep = part.fit_report
+    assert rep.valid and rep.closed and rep.n_solids == 1, rep.summary()
+    assert part.mesh.report["normals"]["source"] == "given"
+    assert set(part.seconds) == {"mesh", "brep", "measure", "total"}
+    assert part.parameters["volume"] == pytest.approx(4 / 3 * np.pi * 40**3 / 1000, rel=0.02)
+    assert rep.hausdorff <= 0.05, rep.summary()
+    _check_step_round_trip(part, tmp_path / "sphere.step")
