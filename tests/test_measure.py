@@ -383,6 +383,47 @@ def test_weighted_percentile():
     assert weighted_percentile(x, np.array([0, 0, 0, 1.0]), 50) == pytest.approx(4.0)
 
 
+def test_weighted_band_mean_matches_replicated_samples():
+    # slow, obviously-correct reference: integer weights = that many copies; the
+    # band mean of the copies' quantile function over [q - hw, q + hw] percent
+    from paramcad.measure.cloud import _band_mean
+
+    rng = np.random.default_rng(3)
+    v = rng.uniform(1.0, 5.0, 37)
+    w = rng.integers(1, 6, 37).astype(np.float64)
+    rep = np.repeat(v, w.astype(int))
+    srt = np.sort(rep)
+    for q, hw in ((50.0, 5.0), (90.0, 5.0), (20.0, 10.0)):
+        grid = np.linspace(q - hw, q + hw, 200_001)[:-1] + hw / 200_000  # midpoints in percent
+        ref = srt[np.minimum((grid / 100.0 * len(srt)).astype(int), len(srt) - 1)].mean()
+        got = float(_band_mean(torch.tensor(v), q, hw, torch.tensor(w)))
+        assert got == pytest.approx(ref, rel=1e-4)
+    # equal weights: close to the unweighted band mean
+    eq = float(_band_mean(torch.tensor(v), 50.0, 5.0, torch.ones(37, dtype=torch.float64)))
+    assert eq == pytest.approx(float(_band_mean(torch.tensor(v), 50.0, 5.0)), abs=0.3)
+
+
+def test_mirror_plane_candidates():
+    from paramcad.measure.mesh import mirror_plane_normals
+
+    # a 100 x 90 rectangle outline rotated by 10 deg: near-degenerate pair (0, 1)
+    th = np.radians(10.0)
+    rot = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    g = np.linspace(-0.5, 0.5, 41)
+    pts = np.concatenate([np.c_[g * 100, np.full_like(g, s * 45), np.zeros_like(g)] for s in (-1, 1)]
+                         + [np.c_[np.full_like(g, s * 50), g * 90, np.zeros_like(g)] for s in (-1, 1)]) @ rot.T
+    pts = np.concatenate([pts, pts + [0, 0, 3.0]])
+    evals = np.array([1.0, 0.85, 0.01])
+    axes = np.eye(3)  # deliberately not the outline's axes
+    assert mirror_plane_normals(evals, axes, pts, 0.0).shape == (3, 3)  # off: the axes only
+    cand = mirror_plane_normals(evals, axes, pts, 0.5)
+    assert cand.shape[0] == 5
+    np.testing.assert_allclose(cand[:3], axes)
+    sides = rot[:, :2].T  # the outline's side directions
+    for sdir in sides:
+        assert max(abs(float(c @ sdir)) for c in cand[3:]) > np.cos(np.radians(0.1))
+
+
 # ---------------------------------------------------------------------------
 # bad inputs
 # ---------------------------------------------------------------------------

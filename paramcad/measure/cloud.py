@@ -115,7 +115,7 @@ def _crease_corrected(f: dict[str, Any], config: MeasureConfig) -> tuple[torch.T
         conf = torch.exp(-((ex / config.cloud_crease_weight) ** 2))
     else:
         conf = (ex <= 0).to(rr.dtype)
-    return tau_c, conf
+    return tau_c, conf.clamp_min(1e-9)  # every fit keeps a trace of weight (no 0 / 0)
 
 
 def _sign_fix(ax: np.ndarray) -> np.ndarray:
@@ -609,9 +609,11 @@ def _measure_one(
     if int(keep.sum()) < max(16, n // 20):  # almost everything is a crease: use every fit
         keep = torch.ones_like(keep)
     curv = f["kappa"][keep].mean()
-    # every point carries its own (crease-corrected) wall thickness into the volume,
-    # capped at cloud_crease_cap x the local thickness
-    tau_eff = torch.minimum(tau_c, config.cloud_crease_cap * _sg(local, config))
+    # every point carries the smoothed, crease-corrected wall thickness of its
+    # neighbourhood into the volume (a point's own crease fit has a heavy tail:
+    # the hub caps' volume read +50 % with it), capped at cloud_crease_cap x the
+    # local thickness
+    tau_eff = torch.minimum(tau_s, config.cloud_crease_cap * _sg(local, config))
     vol, area = _volume(x, f, tau_eff, normals, config)
     scores, planes = _symmetry(x, c, cands, f, config)
     sym = scores.max()
