@@ -31,7 +31,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                          lr=args.lr, seed=args.seed, num_threads=args.threads,
                          time_limit_s=None if args.time_limit is None else args.time_limit * 60.0,
                          val_every=args.val_every, checkpoint_every=args.checkpoint_every)
-    r = train(cfg, progress=not args.quiet)
+    r = train(cfg, progress=not args.quiet, allow_changes=frozenset(args.allow_change or ()))
     print(json.dumps({"steps": r.steps, "checkpoint": str(r.checkpoint), "history": str(r.history),
                       "seconds": round(r.seconds, 1), "stopped_early": r.stopped_early}))
     return 0
@@ -105,6 +105,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--time-limit", type=float, help="minutes; checkpoint and stop after this")
     s.add_argument("--val-every", type=int)
     s.add_argument("--checkpoint-every", type=int)
+    s.add_argument("--allow-change", action="append", metavar="FIELD",
+                   help="on resume, accept a different value of this TrainConfig field (repeatable)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_train)
 

@@ -22,7 +22,8 @@ TINY = DenoiserConfig(width=16, latent_width=32, n_latents=8, latent_layers=1, l
 def _cfg(data, out, **kw) -> TrainConfig:
     base = dict(data=str(data), out=str(out), max_steps=6, batch_size=2, points=128, warmup_steps=2,
                 val_every=6, val_parts=2, val_sample_steps=3, checkpoint_every=3, log_every=2,
-                cons_start=0, aux_t_max=1000, cons_every=2, cons_batch=2, model=TINY, num_threads=1,
+                cons_start=0, aux_t_max=1000, cons_t_max=1000, cons_every=2, cons_batch=2, model=TINY,
+                num_threads=1,
                 val_split="test")
     base.update(kw)
     return TrainConfig(**base)
@@ -77,10 +78,14 @@ def test_resume_with_other_settings_or_a_corrupt_state_is_refused(data_dir, tmp_
     train(_cfg(data_dir, out, max_steps=2), progress=False)
     with pytest.raises(CheckpointError, match="other settings.*lr"):
         train(_cfg(data_dir, out, max_steps=4, lr=5e-4), progress=False)
+    # an explicitly allowed change is accepted and recorded
+    r = train(_cfg(data_dir, out, max_steps=4, lr=5e-4), progress=False, allow_changes={"lr"})
+    assert r.steps == 4
+    assert {"step": 2, "changed": {"lr": [1e-3, 5e-4]}} in json.loads(r.history.read_text())
     state = out / STATE_NAME
     state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])
     with pytest.raises(CheckpointError, match="truncated"):
-        train(_cfg(data_dir, out, max_steps=4), progress=False)
+        train(_cfg(data_dir, out, max_steps=6, lr=5e-4), progress=False)
 
 
 def test_batch_order_is_a_permutation_per_epoch_and_lr_schedule_shape():

@@ -74,7 +74,10 @@ class TrainConfig:
     lr, lr_min, warmup_steps : AdamW peak LR, cosine floor, linear warm-up.
     weight_decay, grad_clip, ema_decay : AdamW decay, global grad-norm clip, EMA decay.
     w_cd, w_cons : weights of CD and L_cons (paper: 0.3 and 0.5).
-    aux_t_max, cons_every, cons_batch : where and how often the auxiliary terms are taken.
+    aux_t_max : CD only at timesteps t < aux_t_max.
+    cons_t_max, cons_every, cons_batch : L_cons only at t < cons_t_max, every
+        cons_every steps, on at most cons_batch clouds (g of a blurred x0_hat
+        at t ~ 200 is off by ~10 normalised units and its gradient is noise).
     cons_start : first step with L_cons (on an untrained network g(x0_hat) is
         meaningless and L_cons ~1e3 would swamp the MSE; it starts once x0_hat
         at low t resembles a part).
@@ -100,8 +103,9 @@ class TrainConfig:
     w_cd: float = 0.3
     w_cons: float = 0.5
     aux_t_max: int = 250
+    cons_t_max: int = 50
     cons_start: int = 1500
-    cons_every: int = 8
+    cons_every: int = 1
     cons_batch: int = 4
     p_drop_all: float = 0.1
     p_drop_param: float = 0.3
@@ -119,7 +123,7 @@ class TrainConfig:
     model: DenoiserConfig = field(default_factory=DenoiserConfig)
 
     def __post_init__(self) -> None:
-        ints = ("max_steps", "batch_size", "points", "warmup_steps", "aux_t_max", "cons_start", "cons_every", "cons_batch",
+        ints = ("max_steps", "batch_size", "points", "warmup_steps", "aux_t_max", "cons_t_max", "cons_start", "cons_every", "cons_batch",
                 "val_every", "val_parts", "val_sample_steps", "checkpoint_every", "log_every")
         for name in ints:
             v = getattr(self, name)
@@ -288,18 +292,27 @@ def _dist() -> tuple[int, int]:
     return dist.get_rank(), dist.get_world_size()
 
 
-def _check_resume(saved: dict[str, Any], cfg: TrainConfig, state_path: Path) -> None:
+def _check_resume(saved: dict[str, Any], cfg: TrainConfig, state_path: Path,
+                  allow: frozenset[str] = frozenset()) -> list[str]:
+    """Refuse a resume whose settings differ (beyond ``_RESUMABLE_CHANGES`` and ``allow``); returns the allowed changes."""
     now = cfg.to_dict()
-    changed = sorted(k for k in now if k not in _RESUMABLE_CHANGES and saved.get(k) != now[k])
+    differ = sorted(k for k in now if k not in _RESUMABLE_CHANGES and saved.get(k) != now[k])
+    changed = [k for k in differ if k not in allow]
     if changed:
         raise CheckpointError(
             f"{state_path} was written by a run with other settings ({', '.join(changed)}); "
-            "resume with the same settings, or use a new --out directory"
+            "resume with the same settings, use a new --out directory, or allow the change explicitly "
+            "(train(..., allow_changes=...), --allow-change FIELD)"
         )
+    return differ
 
 
-def train(cfg: TrainConfig, progress: bool = True) -> TrainResult:
-    """Run (or resume) training; returns where it stopped. See the module docstring."""
+def train(cfg: TrainConfig, progress: bool = True, allow_changes: frozenset[str] | set[str] = frozenset()) -> TrainResult:
+    """Run (or resume) training; returns where it stopped. See the module docstring.
+
+    allow_changes : TrainConfig fields that may differ from the saved run's on
+        resume (a deliberate change of recipe mid-run; recorded in the history).
+    """
     # Import everything the loop will need now: a long run must not pick up a
     # half-edited module from the working tree hours later.
     import paramcad.generate.sampling  # noqa: F401
@@ -326,12 +339,14 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainResult:
     step, history = 0, []
     if state_path.exists():
         st = load_train_state(state_path, model, ema, opt)
-        _check_resume(st.config, cfg, state_path)
+        changed = _check_resume(st.config, cfg, state_path, frozenset(allow_changes))
         step = st.step
         if hist_path.exists():
             history = [h for h in json.loads(hist_path.read_text()) if h["step"] <= step]
             # keep the run's clock continuous across the resume (time_s = training wall time)
             t_start -= max((h.get("time_s", 0.0) for h in history), default=0.0)
+        if changed:
+            history.append({"step": step, "changed": {k: [st.config.get(k), cfg.to_dict()[k]] for k in changed}})
     net: torch.nn.Module = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -379,7 +394,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> TrainResult:
             cd = chamfer_torch(o.x0_hat[aux], x0[aux]).mean()
             loss = loss + cfg.w_cd * cd
             parts["cd"] = cd.item() * scale
-        sel = torch.nonzero(aux & cond.param_mask.any(dim=1)).flatten()[: cfg.cons_batch]
+        sel = torch.nonzero((o.t < cfg.cons_t_max) & cond.param_mask.any(dim=1)).flatten()[: cfg.cons_batch]
         if cfg.w_cons > 0 and step >= cfg.cons_start and step % cfg.cons_every == 0 and len(sel):
             lc = _cons_loss(o.x0_hat[sel] * scale, x0[sel] * scale, cond[sel]).mean()
             if bool(torch.isfinite(lc)):
