@@ -1,7 +1,14 @@
 """``make demo``: the main job on the shipped defaults.
 
-For now (foundation stage): build a few parts of every family and write their
-STEP AP242 / STL / PNG previews and measured parameters under ``out``.
+1. Build ``per_family`` parts of every family and write their STEP AP242 /
+   STL / PNG previews and measured parameters under ``out/parts``.
+2. Reconstruct the first part of every family from a cloud sampled on it
+   (points -> watertight mesh -> B-Rep -> STEP AP242), written beside the
+   family STEP as ``<name>.reconstructed.step`` with a deviation colour map
+   ``<name>.deviation.png``. Each reconstruction runs in a child process with
+   a time limit (``reconstruct_timeout``) so the demo stays within minutes;
+   a part that fails or runs out of time is reported in ``summary.json``
+   with the stage and the reason, not hidden.
 """
 
 from __future__ import annotations
@@ -9,11 +16,50 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "reconstruct_demo_part"]
 
 
-def run_demo(out: str | Path, per_family: int = 2, progress: bool = True) -> dict[str, Any]:
-    """Write ``per_family`` parts of every family to ``out/parts``; returns a summary."""
+def reconstruct_demo_part(part: Any, out_dir: str | Path, points: int = 2048, seed: int = 0) -> dict[str, Any]:
+    """Sample ``points`` on a family part, reconstruct it, write its STEP and deviation PNG.
+
+    Returns a JSON-able record: files, fit figures, seconds, or the stage that failed.
+    """
+    from paramcad.errors import GeometryError, PointCloudError
+    from paramcad.pipeline import PipelineConfig, reconstruct_part
+    from paramcad.sampling import sample_solid
+    from paramcad.viz import plot_deviation
+
+    out = Path(out_dir)
+    pts, _ = sample_solid(part.solid, points, seed=seed)
+    rec: dict[str, Any] = {"name": part.name, "points": points}
+    try:
+        rp = reconstruct_part(pts, config=PipelineConfig(measure_parameters=False), name=part.name,
+                              category=part.category, labels=part.labels)
+    except (GeometryError, PointCloudError) as exc:
+        return {**rec, "failed": str(exc)[:300]}
+    rep = rp.fit_report
+    step = rp.export_step(out / f"{part.name}.reconstructed.step",
+                          metadata={"family": part.family, "points": points})
+    png = plot_deviation(rp.mesh.vertices, rp.mesh.faces, rp.deviation, out / f"{part.name}.deviation.png",
+                         tolerance=rep.tolerance, title=f"{part.name} from {points} points")
+    return {**rec, "step": str(step), "png": str(png), "patches": rep.n_patches, "valid": bool(rep.valid),
+            "closed": bool(rep.closed), "hausdorff_mm": float(rep.hausdorff), "met": bool(rep.met),
+            "seconds": {k: round(float(v), 2) for k, v in rp.seconds.items()}}
+
+
+def _child(args: tuple, path: str) -> None:
+    from paramcad.io.atomic import write_json_atomic
+
+    part, out_dir, points = args[3], args[4], args[2]
+    write_json_atomic(path, reconstruct_demo_part(part, out_dir, points))
+
+
+def run_demo(out: str | Path, per_family: int = 2, progress: bool = True, reconstruct: bool = True,
+             points: int = 2048, reconstruct_timeout: float = 150.0) -> dict[str, Any]:
+    """Write ``per_family`` parts of every family to ``out/parts`` and reconstruct the
+    first of each from ``points`` sampled points; returns the summary (also in summary.json)."""
+    import tempfile
+
     from tqdm import tqdm
 
     from generators import FAMILIES
@@ -22,15 +68,29 @@ def run_demo(out: str | Path, per_family: int = 2, progress: bool = True) -> dic
 
     out = Path(out)
     jobs = [(name, seed) for name in FAMILIES for seed in range(per_family)]
-    summary: dict[str, Any] = {"parts": []}
+    summary: dict[str, Any] = {"parts": [], "reconstructed": []}
+    first: list[Any] = []
     for name, seed in tqdm(jobs, desc="demo parts", unit="part", disable=not progress):
         part = make_part(name, seed)
         paths = write_part_files(part, out / "parts")
+        if seed == 0:
+            first.append(part)
         summary["parts"].append({
             "name": part.name, "category": part.category, "labels": list(part.labels),
             "parameters": {k: round(float(v), 4) for k, v in part.measurement.as_dict().items()
                            if isinstance(v, float)},
             "files": {k: str(p) for k, p in paths.items()},
         })
+    if reconstruct:
+        from paramcad.benchmarks.reconstruct import run_with_limit
+
+        with tempfile.TemporaryDirectory() as tmp:
+            for part in tqdm(first, desc="demo reconstruction", unit="part", disable=not progress):
+                rec = run_with_limit(_child, (part.family, 0, points, part, out / "parts"),
+                                     Path(tmp) / f"{part.name}.json", reconstruct_timeout)
+                if rec.get("stage_failed") == "timeout":
+                    rec = {"name": part.name, "points": points,
+                           "failed": f"time limit of {reconstruct_timeout:g} s reached"}
+                summary["reconstructed"].append(rec)
     write_json_atomic(out / "summary.json", summary)
     return summary

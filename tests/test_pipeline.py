@@ -287,3 +287,136 @@ def test_full_chain_on_a_sphere_cloud(tmp_path):
     assert part.parameters["volume"] == pytest.approx(4 / 3 * np.pi * 40**3 / 1000, rel=0.02)
     assert rep.hausdorff <= 0.05, rep.summary()
     _check_step_round_trip(part, tmp_path / "sphere.step")
+
+
+# ----------------------------------------------------------- the command line
+
+
+def test_cli_reconstruct_writes_every_file(tmp_path, monkeypatch, capsys):
+    """The command's I/O on a cached part (the stages themselves are tested above and in -m slow)."""
+    import paramcad.pipeline as pipeline
+    from paramcad.cli import main
+    from paramcad.io.clouds import write_point_cloud
+    from paramcad.io.meshes import read_mesh
+    from paramcad.io.step import read_step
+
+    part = _block_part(30.0, 20.0, 8.0, 0.3)
+    seen = {}
+
+    def fake(points, normals=None, **kw):
+        seen.update(n=len(points), normals=normals, **kw)
+        return part.with_metadata(name=kw["name"], category=kw["category"])
+
+    monkeypatch.setattr(pipeline, "reconstruct_part", fake)
+    write_point_cloud(tmp_path / "c.ply", part.mesh.vertices, np.tile([0.0, 0.0, 1.0], (len(part.mesh.vertices), 1)))
+    out = tmp_path / "o"
+    code = main(["reconstruct", str(tmp_path / "c.ply"), "-o", str(out / "p.step"), "--stl", str(out / "p.stl"),
+                 "--report", str(out / "r.json"), "--png", str(out / "d.png"), "--category", "vehicle"])
+    assert code == 0
+    assert seen["n"] == len(part.mesh.vertices) and seen["normals"] is None and seen["name"] == "p"
+    back = read_step(out / "p.step")
+    assert back.name == "p" and back.metadata["category"] == "vehicle"
+    assert len(read_mesh(out / "p.stl", require_closed=True)[1]) == len(part.mesh.faces)
+    assert json.loads((out / "r.json").read_text())["brep"]["n_patches"] == part.fit_report.n_patches
+    assert (out / "d.png").read_bytes()[:4] == b"\x89PNG"
+    assert "Hausdorff" in capsys.readouterr().out
+    main(["reconstruct", str(tmp_path / "c.ply"), "-o", str(out / "q.step"), "--normals"])
+    assert seen["normals"] is not None and np.allclose(seen["normals"][:, 2], 1.0)
+
+
+def test_cli_reconstruct_bad_inputs_are_clean_errors(tmp_path, capsys):
+    from paramcad.cli import main
+
+    assert main(["reconstruct", str(tmp_path / "missing.ply"), "-o", str(tmp_path / "p.step")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    (tmp_path / "nan.xyz").write_text("1 2 3\nnan 1 1\n")
+    assert main(["reconstruct", str(tmp_path / "nan.xyz"), "-o", str(tmp_path / "p.step")]) == 2
+    assert "not finite" in capsys.readouterr().err
+    (tmp_path / "few.xyz").write_text("".join(f"{i} {i * i % 7} {i % 3}\n" for i in range(20)))
+    assert main(["reconstruct", str(tmp_path / "few.xyz"), "-o", str(tmp_path / "p.step")]) == 2
+    assert "at least" in capsys.readouterr().err
+    assert not list(tmp_path.glob("*.step"))
+
+
+# ----------------------------------------------------------- the benchmark's bookkeeping
+
+
+def test_evaluation_set_is_fixed_and_covers_every_family():
+    from generators import FAMILIES
+
+    from paramcad.benchmarks.reconstruct import EVAL_SEED, evaluation_set
+
+    ev = evaluation_set(10)
+    assert ev == evaluation_set(10) and len(ev) == 10 * len(FAMILIES) == len(set(ev))
+    for fam in FAMILIES:
+        assert sorted(s for f, s in ev if f == fam) == list(range(EVAL_SEED, EVAL_SEED + 10))
+
+
+def _rec(fam, n, **kw):
+    base = {"family": fam, "seed": 1, "points": n, "watertight": False, "valid_solid": False,
+            "hausdorff_ok": False, "gmsh_ok": False, "stage_failed": None, "seconds": {}}
+    return {**base, **kw}
+
+
+def test_summary_shares_and_table():
+    from paramcad.benchmarks.reconstruct import markdown, summarise
+
+    ok = dict(watertight=True, valid_solid=True, gmsh_ok=True, n_patches=120, hausdorff=0.04, hausdorff_ok=True,
+              to_truth={"mean": 0.1, "max": 0.5}, floor_chamfer=1.0, seconds={"mesh": 2.0, "brep": 6.0})
+    recs = [_rec("a", 2048, **ok), _rec("a", 2048, stage_failed="mesh", seconds={"mesh": 1.0}),
+            _rec("a", 2048, **{**ok, "hausdorff": 0.2, "hausdorff_ok": False, "n_patches": 300}),
+            _rec("b", 2048, stage_failed="timeout"), _rec("a", 25000, **ok)]
+    rows = {(r["family"], r["points"]): r for r in summarise(recs)}
+    a = rows[("a", 2048)]
+    assert a["parts"] == 3 and a["watertight"] == pytest.approx(2 / 3) and a["hausdorff_ok"] == pytest.approx(1 / 3)
+    assert a["patches_median"] == 210 and a["patches_max"] == 300 and a["s_total"] == 8.0
+    assert a["failures"] == "mesh 1"
+    every = rows[("all", 2048)]
+    assert every["parts"] == 4 and every["valid_solid"] == 0.5 and every["failures"] == "mesh 1, timeout 1"
+    assert rows[("all", 25000)]["parts"] == 1
+    table = markdown(summarise(recs))
+    assert table.count("\n") == 2 + len(rows) and "| a | 2048 | 3 | 67% | 67% | 33% |" in table
+
+
+def _sleeper(args, path):
+    import time
+
+    time.sleep(30)
+
+
+def _writer(args, path):
+    from paramcad.io.atomic import write_json_atomic
+
+    write_json_atomic(path, _rec(args[0], args[2], watertight=True))
+
+
+def test_time_limit_and_resume(tmp_path):
+    import time
+
+    from paramcad.benchmarks.reconstruct import run_benchmark, run_with_limit
+
+    t = time.perf_counter()
+    rec = run_with_limit(_sleeper, ("a", 1, 2048), tmp_path / "slow.json", timeout=1.0)
+    assert rec["stage_failed"] == "timeout" and time.perf_counter() - t < 10
+    assert run_with_limit(_writer, ("b", 1, 2048), tmp_path / "ok.json", timeout=20.0)["watertight"] is True
+    # resume: a case whose JSON exists is read back, never rerun; --report-only runs nothing new
+    out = tmp_path / "bench"
+    (out / "cases").mkdir(parents=True)
+    (out / "cases" / "motor_can-4000-2048.json").write_text(json.dumps(_rec("motor_can", 2048, watertight=True)))
+    res = run_benchmark(out, per_family=1, sizes=(2048,), families=["motor_can", "radome"], run_new=False,
+                        progress=False)
+    assert [r["family"] for r in res["records"]] == ["motor_can"]
+    assert (out / "results.md").exists() and (out / "results.png").exists()
+    assert json.loads((out / "results.json").read_text())["cases_planned"] == 2
+
+
+def test_given_normals_are_used_not_replaced():
+    from paramcad.reconstruct import _analytic as A
+    from paramcad.reconstruct import reconstruct_mesh
+
+    p, n, dist = A.sphere(600)
+    res = reconstruct_mesh(p, normals=n * 3.0)  # scaled: normalised on the way in
+    assert res.report["normals"] == {"source": "given"} and not res.report["checks"]["failed"]
+    assert dist(res.vertices).mean() < 0.3
+    with pytest.raises(GeometryError, match="outward"):  # inward normals give an inside-out surface
+        reconstruct_mesh(p, normals=-n)

@@ -32,7 +32,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 __all__ = ["EVAL_SEED", "GT_DEFLECTION", "register", "evaluation_set", "ground_truth_solid", "run_case", "summarise",
-           "markdown", "run_benchmark", "gmsh_imports_volume"]
+           "markdown", "run_benchmark", "run_with_limit", "gmsh_imports_volume"]
 
 EVAL_SEED = 4000          # seeds of the evaluation parts: EVAL_SEED, EVAL_SEED + 1, ...
 GT_DEFLECTION = 0.02      # mm, tessellation of the ground truth for distances and sampling
@@ -49,11 +49,14 @@ def register(bsub: argparse._SubParsersAction) -> None:
     s.add_argument("--families", nargs="*", default=None, help="subset of families (default: all)")
     s.add_argument("--timeout", type=float, default=600.0, help="seconds per case before it is recorded as timed out")
     s.add_argument("--given-normals", action="store_true", help="use the sampled true normals instead of PCA")
+    s.add_argument("--report-only", action="store_true",
+                   help="run no new case: summarise the cases already under --out (e.g. after stopping a run)")
     s.set_defaults(func=_cmd)
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    result = run_benchmark(args.out, args.per_family, args.points, args.families, args.timeout, args.given_normals)
+    result = run_benchmark(args.out, args.per_family, args.points, args.families, args.timeout, args.given_normals,
+                           run_new=not args.report_only)
     print(result["markdown"])
     return 0
 
@@ -115,8 +118,12 @@ def _truth_distance(brep_solid: Any, gt_v: np.ndarray, gt_f: np.ndarray, seed: i
     return {k: float(v) for k, v in distance_stats(d).items()}
 
 
-def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_normals: bool = False) -> dict[str, Any]:
-    """One (part, size): reconstruct, fit, write STEP, check with gmsh, measure distances."""
+def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_normals: bool = False,
+             partial: str | Path | None = None) -> dict[str, Any]:
+    """One (part, size): reconstruct, fit, write STEP, check with gmsh, measure distances.
+
+    partial : where to write the record so far after each stage (what a time limit keeps).
+    """
     from paramcad.brep import fit_brep
     from paramcad.errors import GeometryError, PointCloudError
     from paramcad.io.step import read_step, write_step
@@ -144,6 +151,10 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     sec["mesh"] = time.perf_counter() - t
     rec["watertight"] = not mesh.report["checks"]["failed"]
     rec["mesh_faces"] = int(len(mesh.faces))
+    if partial is not None:
+        from paramcad.io.atomic import write_json_atomic
+
+        write_json_atomic(partial, {**rec, "running": "brep"})
     t = time.perf_counter()
     try:
         brep = fit_brep(mesh.vertices, mesh.faces)
@@ -178,7 +189,7 @@ def _child(args: tuple, path: str) -> None:
     from paramcad.io.atomic import write_json_atomic
 
     try:
-        rec = run_case(*args)
+        rec = run_case(*args, partial=path + ".partial")
     except Exception as exc:  # recorded per case: the benchmark reports crashes, it does not hide them
         rec = {"family": args[0], "seed": args[1], "points": args[2], "stage_failed": "crash",
                "error": f"{type(exc).__name__}: {exc}"[:300], "trace": traceback.format_exc()[-2000:],
@@ -186,32 +197,42 @@ def _child(args: tuple, path: str) -> None:
     write_json_atomic(path, rec)
 
 
-def _run_with_limit(args: tuple, path: Path, timeout: float) -> dict[str, Any]:
+def run_with_limit(target: Any, args: tuple, path: Path, timeout: float) -> dict[str, Any]:
+    """Run ``target(args, str(path))`` in a forked child that writes its JSON record to ``path``;
+    after ``timeout`` seconds kill it. Returns the record, or a ``timeout`` / ``crash`` record
+    (written to ``path`` too) when the child left none."""
     import json
 
     from paramcad.io.atomic import write_json_atomic
 
     t = time.perf_counter()
-    proc = mp.get_context("fork").Process(target=_child, args=(args, str(path)))
+    proc = mp.get_context("fork").Process(target=target, args=(args, str(path)))
     proc.start()
     proc.join(timeout)
     if proc.is_alive():
         proc.kill()
         proc.join()
+    partial = Path(str(path) + ".partial")
     if not path.exists():
         rec = {"family": args[0], "seed": args[1], "points": args[2], "watertight": False, "valid_solid": False,
-               "hausdorff_ok": False, "gmsh_ok": False, "seconds": {},
-               "stage_failed": "timeout" if proc.exitcode in (None, -9) else "crash",
-               "error": f"no result after {time.perf_counter() - t:.0f} s (exit code {proc.exitcode})"}
+               "hausdorff_ok": False, "gmsh_ok": False, "seconds": {}}
+        if partial.exists():  # the stages that finished before the limit
+            rec.update(json.loads(partial.read_text()))
+        rec.update(stage_failed="timeout" if proc.exitcode in (None, -9) else "crash",
+                   error=f"no result after {time.perf_counter() - t:.0f} s (exit code {proc.exitcode})"
+                         + (f", while running {rec.pop('running')}" if "running" in rec else ""))
         write_json_atomic(path, rec)
-    rec = json.loads(path.read_text())
-    return rec
+    partial.unlink(missing_ok=True)
+    return json.loads(path.read_text())
 
 
 def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = (2048, 25000),
                   families: Sequence[str] | None = None, timeout: float = 600.0,
-                  given_normals: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Run (or resume) the benchmark; write results.json, results.md and results.png under ``out``."""
+                  given_normals: bool = False, progress: bool = True, run_new: bool = True) -> dict[str, Any]:
+    """Run (or resume) the benchmark; write results.json, results.md and results.png under ``out``.
+
+    run_new=False runs no case and summarises the per-case results already there.
+    """
     from tqdm import tqdm
 
     from paramcad.io.atomic import write_json_atomic, write_text_atomic
@@ -233,12 +254,15 @@ def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = 
 
             records.append(json.loads(path.read_text()))
             continue
-        records.append(_run_with_limit((fam, seed, n, str(out), given_normals), path, timeout))
+        if not run_new:
+            continue
+        records.append(run_with_limit(_child, (fam, seed, n, str(out), given_normals), path, timeout))
     rows = summarise(records)
     text = markdown(rows)
     write_json_atomic(out / "results.json", {"records": records, "summary": rows, "targets": TARGETS,
                                              "per_family": per_family, "sizes": list(sizes),
-                                             "given_normals": given_normals,
+                                             "given_normals": given_normals, "timeout_s": timeout,
+                                             "cases_done": len(records), "cases_planned": len(cases),
                                              "wall_seconds_this_run": time.perf_counter() - wall})
     write_text_atomic(out / "results.md", text)
     _plot(records, out / "results.png")
