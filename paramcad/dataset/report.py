@@ -60,9 +60,15 @@ class AgreementRow:
     bias: float
 
 
+# Relative errors divide by max(|exact|, floor): flat parts have curvature ~0,
+# where a relative error means nothing; 0.01 mm^-1 is the paper's lower bound.
+REL_FLOOR = {"curvature": 0.01}
+
+
 def parameter_agreement(ds: Dataset, limit_per_family: int | None = None) -> list[AgreementRow]:
     """Compare ``measure_points`` on each part's base cloud with its stored
-    exact (B-Rep) parameters; rows per family and for all parts."""
+    exact (B-Rep) parameters; rows per family and for all parts. ``mean_rel``
+    is mean |err| / max(|exact|, REL_FLOOR) (floor 1e-9 unless listed)."""
     from paramcad.measure import measure_points
 
     errs: dict[str, list[np.ndarray]] = defaultdict(list)
@@ -80,7 +86,7 @@ def parameter_agreement(ds: Dataset, limit_per_family: int | None = None) -> lis
     for group in sorted(errs, key=lambda g: (g == "all", g)):
         e, x = np.stack(errs[group]), np.stack(exact[group])
         for k, name in enumerate(PARAMETER_NAMES):
-            rel = np.abs(e[:, k]) / np.maximum(np.abs(x[:, k]), 1e-9)
+            rel = np.abs(e[:, k]) / np.maximum(np.abs(x[:, k]), REL_FLOOR.get(name, 1e-9))
             rows.append(AgreementRow(group, name, len(e), float(np.abs(e[:, k]).mean()), float(np.abs(e[:, k]).max()),
                                      float(rel.mean()), float(e[:, k].mean())))
     return rows

@@ -60,7 +60,7 @@ class MeasureConfig:
     cloud_min_points: int = 64  # fewer points are rejected (the neighbourhoods would be meaningless)
     cloud_k_fit: int = 32  # neighbours of the two-sheet quadric fit (must span both skins of a wall)
     cloud_gate_wall: float = 8.0  # mm; a candidate farther along the normal than this + slope x its
-    cloud_gate_slope: float = 0.5  # lateral distance is another wall (across a cavity); 0: off
+    cloud_gate_slope: float = 0.2  # lateral distance is another wall (across a cavity); wall <= 0: off
     cloud_sheet_iters: int = 2  # relabel-and-refit passes of the two-sheet fit
     cloud_crease_residual: float = 0.03  # a fit with RMS residual > this x its neighbourhood scale
     # sqrt(lambda_max) straddles a crease or a plate edge (clean walls: < 0.01): dropped
