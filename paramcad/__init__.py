@@ -42,6 +42,7 @@ _LAZY = {
     "measure_mesh": "paramcad.measure",
     "measure_cloud": "paramcad.measure",
     "measure_points": "paramcad.measure",
+    "classify": "paramcad.semantics.classifier",
     "ReconstructedPart": "paramcad.pipeline",
     "reconstruct_part": "paramcad.pipeline",
 }
@@ -80,6 +81,7 @@ __all__ = [
     "ReconstructedPart",
     "SpecError",
     "bounds_for",
+    "classify",
     "dataset",
     "make_part",
     "measure_cloud",

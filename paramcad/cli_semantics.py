@@ -47,13 +47,15 @@ def add_eval_arguments(s: argparse.ArgumentParser) -> None:
     s.add_argument("--split", default="test")
     s.add_argument("--primitive-parts", type=int, default=3, help="parts per family for the primitive table")
     s.add_argument("--no-primitives", action="store_true")
+    s.add_argument("--features-cache", default=None, help="cache of structured vectors (.npz; default: under --out)")
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from paramcad.benchmarks.semantics import run_semantics_benchmark
 
     result = run_semantics_benchmark(args.data, args.out, split=args.split,
-                                     primitive_parts=0 if args.no_primitives else args.primitive_parts)
+                                     primitive_parts=0 if args.no_primitives else args.primitive_parts,
+                                     features_cache=args.features_cache)
     print(result["markdown"])
     return 0
 

@@ -170,7 +170,10 @@ def run_semantics_benchmark(data: str | Path, out: str | Path, split: str = "tes
                    title=f"semantic consistency ({split} split)", xlabel="cosine similarity")
     params = np.stack([r.params for r in recs])
     mapper = load_mapper()
-    mapped = np.stack([map_labels(p, r.category, mapper).as_array() for p, r in zip(probs, recs)])
+    hybrid = [map_labels(p, r.category, mapper) for p, r in zip(probs, recs)]
+    mapped = np.stack([h.as_array() for h in hybrid])
+    learned = np.stack([[h.learned[p] for p in PARAMETER_NAMES] for h in hybrid])
+    mae_learned = np.abs(learned - params).mean(0)
     inside = np.mean([[bounds_for(r.category)[p].contains(v) for p, v in zip(PARAMETER_NAMES, row)]
                       for row, r in zip(mapped, recs)])
     mae = np.abs(mapped - params).mean(0)
@@ -190,8 +193,10 @@ def run_semantics_benchmark(data: str | Path, out: str | Path, split: str = "tes
         "Figure 7a labels:\n\n" + _md(["label", "support", "accuracy", "precision", "recall", "F1"],
                                       [r for r in rows if r[0] in FIGURE7_LABELS]),
         "All 50 labels:\n\n" + _md(["label", "support", "accuracy", "precision", "recall", "F1"], rows),
-        "Mapping (hybrid, from the predicted probabilities) against the measured parameters:\n\n" + _md(
-            ["parameter", "MAE", "unit"], [[p, float(v), PARAMETER_UNITS[p] or "–"] for p, v in zip(PARAMETER_NAMES, mae)])
+        "Mapping from the predicted probabilities against the measured parameters (MAE; learned: the MLP "
+        "alone, hybrid: after the labels' analytic ranges):\n\n" + _md(
+            ["parameter", "learned MAE", "hybrid MAE", "unit"],
+            [[p, float(a), float(b), PARAMETER_UNITS[p] or "–"] for p, a, b in zip(PARAMETER_NAMES, mae_learned, mae)])
         + f"\n\nShare of mapped values inside the category bounds: {inside:.3f}. Paper examples (one-hot input): "
         + "; ".join(f"{n}: " + ", ".join(f"{k} {v:.3g}" for k, v in vals.items()) for n, vals in onehot.items()),
     ]
@@ -202,7 +207,8 @@ def run_semantics_benchmark(data: str | Path, out: str | Path, split: str = "tes
                         f"exact B-Rep truth:\n\n" + prim["markdown"])
     md = "\n\n".join(sections) + "\n"
     result = {"split": split, "parts": len(recs), "metrics": m, "consistency_mean": float(cons.mean()),
-              "mapping_mae": dict(zip(PARAMETER_NAMES, map(float, mae))), "mapping_inside_bounds": float(inside),
+              "mapping_mae": dict(zip(PARAMETER_NAMES, map(float, mae))),
+              "mapping_mae_learned": dict(zip(PARAMETER_NAMES, map(float, mae_learned))), "mapping_inside_bounds": float(inside),
               "paper_examples": onehot, "primitives": prim["raw"] if prim else None, "markdown": md}
     write_text_atomic(out / "semantics.md", md)
     write_text_atomic(out / "semantics.json", json.dumps({k: v for k, v in result.items() if k != "markdown"},
