@@ -104,23 +104,25 @@ class ReconstructedPart:
 
         return write_step(self.solid, path, name=self.name, metadata=self.metadata(metadata))
 
-    def export_stl(self, path: str | Path) -> Path:
-        """Binary STL of the reconstructed mesh (atomic)."""
+    def _export_mesh(self, path: str | Path, suffix: str) -> Path:
+        from paramcad.errors import FileFormatError
         from paramcad.io.meshes import write_mesh
 
+        if Path(path).suffix.lower() != suffix:
+            raise FileFormatError(f"{path}: expected a {suffix} file name")
         return write_mesh(path, self.mesh.vertices, self.mesh.faces, require_closed=True)
+
+    def export_stl(self, path: str | Path) -> Path:
+        """Binary STL of the reconstructed mesh (atomic)."""
+        return self._export_mesh(path, ".stl")
 
     def export_ply(self, path: str | Path) -> Path:
         """Binary PLY of the reconstructed mesh (atomic)."""
-        from paramcad.io.meshes import write_mesh
-
-        return write_mesh(path, self.mesh.vertices, self.mesh.faces, require_closed=True)
+        return self._export_mesh(path, ".ply")
 
     def export_3mf(self, path: str | Path) -> Path:
         """3MF of the reconstructed mesh (atomic)."""
-        from paramcad.io.meshes import write_mesh
-
-        return write_mesh(path, self.mesh.vertices, self.mesh.faces, require_closed=True)
+        return self._export_mesh(path, ".3mf")
 
     def report(self) -> dict[str, Any]:
         """JSON-able summary: mesh checks and counts, fit report (with the deviation

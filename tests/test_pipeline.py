@@ -278,13 +278,16 @@ def test_full_chain_on_a_sphere_cloud(tmp_path):
     from paramcad.reconstruct import _analytic as A
 
     p, n, dist = A.sphere(2048)
-    part = paramcad.reconstruct(p, n, name="sphere", category="electronics", labels=("round",))
-    assert isinstance(part, ReconstructedPart)
+    # measure_parameters=False: the shrinking-ball thickness of a solid ball (the worst case for it)
+    # took over 10 minutes here; family parts measure in ~1.5 s
+    part = paramcad.reconstruct(p, n, PipelineConfig(measure_parameters=False), name="sphere",
+                                category="electronics", labels=("round",))
+    assert isinstance(part, ReconstructedPart) and part.parameters == {}
     rep = part.fit_report
     assert rep.valid and rep.closed and rep.n_solids == 1, rep.summary()
     assert part.mesh.report["normals"]["source"] == "given"
     assert set(part.seconds) == {"mesh", "brep", "measure", "total"}
-    assert part.parameters["volume"] == pytest.approx(4 / 3 * np.pi * 40**3 / 1000, rel=0.02)
+    assert rep.volume_brep == pytest.approx(4 / 3 * np.pi * 40**3, rel=0.005)
     assert rep.hausdorff <= 0.05, rep.summary()
     _check_step_round_trip(part, tmp_path / "sphere.step")
 
@@ -420,3 +423,10 @@ def test_given_normals_are_used_not_replaced():
     assert dist(res.vertices).mean() < 0.3
     with pytest.raises(GeometryError, match="outward"):  # inward normals give an inside-out surface
         reconstruct_mesh(p, normals=-n)
+
+
+def test_mesh_export_names_must_match_the_format(tmp_path):
+    part = _block_part(30.0, 20.0, 8.0, 0.3)
+    with pytest.raises(FileFormatError, match=".stl"):
+        part.export_stl(tmp_path / "m.ply")
+    assert not list(tmp_path.iterdir())
