@@ -67,7 +67,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     result = generate(spec, n=args.n, points=args.points, steps=args.steps, seed=args.seed,
                       guidance_scale=args.guidance, correction=not args.no_correction,
                       eta_correction=args.eta, correction_steps=args.correction_steps,
-                      checkpoint=args.checkpoint, num_threads=args.threads)
+                      checkpoint=args.checkpoint, num_threads=args.threads,
+                      correction_max_step=args.correction_max_step)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     summary = result.as_dict()
@@ -124,6 +125,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--no-correction", action="store_true", help="switch off the Formula 10 correction")
     s.add_argument("--eta", type=float, default=1e-3, help="Formula 10 step size")
     s.add_argument("--correction-steps", type=int, help="correct only the last k steps (default: every step)")
+    s.add_argument("--correction-max-step", type=float, default=0.005,
+                   help="trust region: most a point moves in one correction, model units (0.005 = 0.5 mm)")
     s.add_argument("--checkpoint", help="checkpoint folder (default: the shipped model)")
     s.add_argument("--threads", type=int)
     s.add_argument("--format", nargs="+", choices=("ply", "npz"), default=["ply", "npz"])

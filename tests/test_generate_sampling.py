@@ -155,7 +155,7 @@ def test_gradient_correction_lowers_consistency_loss(mode):
     eps = GaussianEps(s, sd=0.5)
     c = _cond()
     kw = dict(n_points=512, steps=50, generator=None, measure_fn=toy_measure, coord_scale_mm=SCALE,
-              correction_grad=mode)
+              correction_grad=mode, correction_max_step=None)  # plain Formula 10, no trust region
     off = sample(eps, s, c, correction=False, x_T=torch.randn(2, 512, 3, generator=torch.Generator().manual_seed(3)),
                  **kw)
     for eta_c, factor in ((1e-3, 0.99), (0.1, 0.01)):
@@ -243,7 +243,8 @@ def test_correction_steps_limits_correction_to_the_last_steps():
         calls.append(1)
         return toy_measure(p)
 
-    kw = dict(n_points=128, steps=20, measure_fn=spy, coord_scale_mm=SCALE, eta_correction=0.1)
+    kw = dict(n_points=128, steps=20, measure_fn=spy, coord_scale_mm=SCALE, eta_correction=0.1,
+              correction_max_step=None)
     x_T = torch.randn(2, 128, 3, generator=torch.Generator().manual_seed(4))
     off = sample(eps, s, c, correction=False, x_T=x_T, **kw)
     calls.clear()
@@ -264,7 +265,8 @@ def test_correction_steps_limits_correction_to_the_last_steps():
                     reason="paramcad.measure.cloud not present")
 def test_correction_with_the_real_measurement():
     """Default g = measure_cloud: length 250 mm and thickness 5 mm asked of a Gaussian blob (sd 50 mm).
-    Measured L_cons 7.33 without and 5.59 with eta = 1e-2 over the last 5 of 20 steps."""
+    Measured L_cons 0.0819 without and 0.0683 with eta = 0.1 over the last 5 of 20 steps (the blob
+    measures 276 mm long, 7.8 mm thick; with eta = 1e-2 the change is ~2 %)."""
     from paramcad.measure.cloud import measure_cloud
 
     s = DDIMScheduler()
@@ -272,7 +274,28 @@ def test_correction_with_the_real_measurement():
     raw[0, [0, 2]] = [250.0, 5.0]
     c = Condition.from_raw(raw)
     x_T = torch.randn(1, 256, 3, generator=torch.Generator().manual_seed(0))
-    kw = dict(n_points=256, steps=20, coord_scale_mm=SCALE, x_T=x_T, correction_steps=5, eta_correction=1e-2)
+    kw = dict(n_points=256, steps=20, coord_scale_mm=SCALE, x_T=x_T, correction_steps=5, eta_correction=1e-1)
     off = sample(GaussianEps(s), s, c, correction=False, measure_fn=measure_cloud, **kw)
     on = sample(GaussianEps(s), s, c, correction=True, **kw)  # measure_fn defaults to measure_cloud
     assert float(on.l_cons[0]) < 0.9 * float(off.l_cons[0])
+
+
+def test_correction_trust_region_caps_each_point_move():
+    """correction_max_step bounds one correction's move per point (model units), however large eta is."""
+    from paramcad.measure.cloud import measure_cloud
+
+    s = DDIMScheduler()
+    raw = np.full((1, 6), np.nan)
+    raw[0, [0, 2]] = [150.0, 5.0]
+    c = Condition.from_raw(raw)
+    x_T = torch.randn(1, 256, 3, generator=torch.Generator().manual_seed(0))
+    kw = dict(n_points=256, steps=10, coord_scale_mm=SCALE, x_T=x_T, correction_steps=1, eta_correction=1e3,
+              measure_fn=measure_cloud)
+    off = sample(GaussianEps(s), s, c, correction=False, **kw).points_mm
+    capped = sample(GaussianEps(s), s, c, correction=True, correction_max_step=0.002, **kw).points_mm
+    free = sample(GaussianEps(s), s, c, correction=True, correction_max_step=None, **kw).points_mm
+    move = (capped - off).norm(dim=-1) / SCALE
+    assert float(move.max()) <= 0.002 * (1 + 1e-4) and float(move.max()) > 0.001
+    assert float(((free - off).norm(dim=-1) / SCALE).max()) > 0.01  # uncapped, eta = 1e3 jumps far
+    with pytest.raises(SamplingError, match="correction_max_step"):
+        sample(GaussianEps(s), s, c, correction=True, correction_max_step=-1.0, **kw)

@@ -13,8 +13,9 @@ parameters, category and labels):
 * distribution: MMD-CD, COV-CD, 1-NNA-CD of the generated set against the
   test parts of the category (same count), mean-L2 Chamfer after centring;
 * controllability (the paper's Table 1): |g(x) - c| per parameter, mean, std
-  and max, g = ``measure_cloud``, c = the B-Rep value, for three samplers:
-  conditional with the correction, conditional without it, and the
+  and max, g = ``measure_cloud``, c = the B-Rep value, for the samplers:
+  conditional with the correction (the paper's eta = 1e-3, and ``eta_strong``),
+  conditional without it, and the
   unconditional branch of the same network (null condition: the
   classifier-free-guidance model trained with condition dropout), plus the
   floor: g on the part's own 2,048-point cloud against c (what the estimator
@@ -90,7 +91,7 @@ def _condition(parts: list[Any]) -> Any:
 
 
 def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: int = 6,
-            n: int | None = None) -> np.ndarray:
+            n: int | None = None, eta_correction: float = 1e-3) -> np.ndarray:
     """(B, 2048, 3) mm samples for ``cond`` (or ``n`` unconditional ones), in batches."""
     import torch
 
@@ -104,6 +105,7 @@ def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: 
         sub = cond[slice(i, min(i + batch, total))] if cond is not None else None
         b = sub.batch_size if sub is not None else min(batch, total - i)
         s = sample(ck.model, sampling_scheduler(ck), sub, n_points=2048, steps=steps, correction=correction,
+                   eta_correction=eta_correction,
                    batch_size=None if sub is not None else b, measure_fn=measure_cloud,
                    generator=torch.Generator().manual_seed(seed + i), clip_x0=CLIP_X0)
         out.append(s.points_mm.detach().numpy().astype(np.float64))
@@ -236,7 +238,8 @@ def _training(run: Path | None, ck: Any) -> dict[str, Any]:
 
 
 def run_generate_benchmark(data: str, out: str | Path, per_category: int = 10, steps: int = 200,
-                           checkpoint: str | None = None, run: str | None = None, seed: int = 0) -> dict[str, Any]:
+                           checkpoint: str | None = None, run: str | None = None, seed: int = 0,
+                           eta_strong: float | None = 0.1) -> dict[str, Any]:
     """Run every section (resumable); returns and writes the results."""
     import torch
 
@@ -253,8 +256,11 @@ def run_generate_benchmark(data: str, out: str | Path, per_category: int = 10, s
     res: dict[str, Any] = {"checkpoint": str(ck.path), "steps": steps, "per_category": per_category,
                            "parts": [p.id for p in parts]}
     clouds: dict[str, np.ndarray] = {}
-    for mode, kw in (("corrected", dict(correction=True)), ("uncorrected", dict(correction=False)),
-                     ("unconditional", dict(correction=False))):
+    modes: list[tuple[str, dict[str, Any]]] = [("corrected", dict(correction=True))]
+    if eta_strong:
+        modes.append(("corrected_strong", dict(correction=True, eta_correction=eta_strong)))
+    modes += [("uncorrected", dict(correction=False)), ("unconditional", dict(correction=False))]
+    for mode, kw in modes:
         npy = out / "sections" / f"clouds_{mode}.npy"
         if not npy.is_file():
             c = None if mode == "unconditional" else cond
@@ -287,14 +293,15 @@ def tables_markdown(res: dict[str, Any]) -> str:
              "local_thickness": "mm"}
     paper = {"length": 2.3, "curvature": 0.015, "thickness": 0.8, "symmetry": 0.02, "volume": 1.5,
              "local_thickness": 0.6}
+    cols = [m for m in ("corrected", "corrected_strong", "uncorrected", "unconditional", "estimator_floor")
+            if m in res["controllability"]]
     lines = [f"Controllability |g(x) − c| (mean ± std / max), {len(res['parts'])} test conditions, "
              f"{res['steps']} DDIM steps", "",
-             "| parameter | paper Table 1 | corrected | uncorrected | unconditional | estimator floor |",
-             "|---|---|---|---|---|---|"]
+             "| parameter | paper Table 1 | " + " | ".join(m.replace("_", " ") for m in cols) + " |",
+             "|---|---|" + "---|" * len(cols)]
     c = res["controllability"]
     for name in PARAMETER_NAMES:
-        cells = [f"{c[m][name]['mean']:.3g} ± {c[m][name]['std']:.2g} / {c[m][name]['max']:.3g}"
-                 for m in ("corrected", "uncorrected", "unconditional", "estimator_floor")]
+        cells = [f"{c[m][name]['mean']:.3g} ± {c[m][name]['std']:.2g} / {c[m][name]['max']:.3g}" for m in cols]
         lines.append(f"| {name} ({units[name]}) | {paper[name]} | " + " | ".join(cells) + " |")
     lines += ["", "Accuracy after ICP (mm, mean over parts), beside the 2,048-point sampling floor", "",
               "| category | parts | point→surface | Chamfer | floor (Chamfer) | Hausdorff |", "|---|---|---|---|---|---|"]
@@ -342,12 +349,13 @@ def _plot(res: dict[str, Any], path: Path) -> None:
     from paramcad.spec.params import PARAMETER_NAMES, normalisation_vector
 
     s = normalisation_vector()
-    modes = ("corrected", "uncorrected", "unconditional", "estimator_floor")
+    modes = [m for m in ("corrected", "corrected_strong", "uncorrected", "unconditional", "estimator_floor")
+             if m in res["controllability"]]
     fig, ax = plt.subplots(figsize=(9, 4))
-    w = 0.2
+    w = 0.8 / len(modes)
     for k, m in enumerate(modes):
         vals = [res["controllability"][m][n]["mean"] * s[j] for j, n in enumerate(PARAMETER_NAMES)]
-        ax.bar(np.arange(6) + (k - 1.5) * w, vals, w, label=m)
+        ax.bar(np.arange(6) + (k - (len(modes) - 1) / 2) * w, vals, w, label=m)
     ax.set_xticks(np.arange(6), PARAMETER_NAMES, rotation=15)
     ax.set_ylabel("mean |g(x) - c| x normalisation")
     ax.set_yscale("log")
@@ -361,7 +369,7 @@ def _plot(res: dict[str, Any], path: Path) -> None:
 
 def _cmd(args: argparse.Namespace) -> int:
     res = run_generate_benchmark(args.data, args.out, args.per_category, args.steps, args.checkpoint, args.run,
-                                 args.seed)
+                                 args.seed, args.eta_strong or None)
     print(tables_markdown(res))
     return 0
 
@@ -375,4 +383,6 @@ def register(bsub: argparse._SubParsersAction) -> None:
     s.add_argument("--checkpoint", help="checkpoint folder (default: the shipped model)")
     s.add_argument("--run", help="training run directory (for the training-time figures)")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--eta-strong", type=float, default=0.1,
+                   help="also sample with this Formula 10 step size (0: skip); the paper's 1e-3 is always run")
     s.set_defaults(func=_cmd)

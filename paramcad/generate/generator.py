@@ -139,6 +139,7 @@ def generate(
     checkpoint: str | Path | None = None,
     num_threads: int | None = None,
     clip_x0: float | None = CLIP_X0,
+    correction_max_step: float | None = 0.005,
 ) -> Generation:
     """Generate ``n`` point clouds (mm) of the part ``spec`` asks for.
 
@@ -151,6 +152,8 @@ def generate(
         eta_c = 1e-3); ``correction_steps=k`` corrects only the last k steps.
     checkpoint : a checkpoint folder (default: the shipped model).
     clip_x0 : clamp of x0_hat in model units (``CLIP_X0``; None: no clamp).
+    correction_max_step : Formula 10's trust region, model units per point and step
+        (``sampling.sample``; 0.005 = 0.5 mm; None: plain Formula 10).
     """
     t0 = time.time()
     for name, v, lo in (("n", n, 1), ("steps", steps, 1), ("seed", seed, 0)):
@@ -167,7 +170,8 @@ def generate(
     out = sample(ck.model, ddim, cond, n_points=BASE_POINTS, steps=steps, guidance_scale=guidance_scale,
                  eta_correction=eta_correction, correction=correction, correction_steps=correction_steps,
                  batch_size=None if cond is not None else n, generator=torch.Generator().manual_seed(seed),
-                 measure_fn=measure_cloud, num_threads=num_threads, clip_x0=clip_x0)
+                 measure_fn=measure_cloud, num_threads=num_threads, clip_x0=clip_x0,
+                 correction_max_step=correction_max_step)
     base = out.points_mm.detach()
     with torch.no_grad():
         measured = measure_cloud(base.double()).numpy()

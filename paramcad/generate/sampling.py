@@ -216,6 +216,7 @@ def sample(
     correction_steps: int | None = None,
     num_threads: int | None = None,
     clip_x0: float | None = None,
+    correction_max_step: float | None = 0.005,
 ) -> SampleOutput:
     """Generate point clouds for ``cond`` (B requests) by DDIM with guidance and Formula 10.
 
@@ -235,6 +236,12 @@ def sample(
         every step, the paper). ``measure_cloud`` costs ~0.2 s forward + 0.03 s
         backward at 2,048 points on one thread, so every-step correction costs
         ~46 s for 200 steps against ~2.5 s for the network.
+    correction_max_step : trust region of Formula 10: no point moves more than
+        this (model units; 0.005 = 0.5 mm at 100 mm a unit) in one correction.
+        The gradient of g is up to ~500 per point on noisy estimates (curvature
+        and thickness of a rough cloud), so the plain step with eta = 1e-3 moved
+        some points 50 mm and diverged; where the step is small it is Formula 10
+        unchanged. None: no cap.
     clip_x0 : clamp x0_hat to [-clip_x0, clip_x0] model units at every step
         (``DDIMScheduler.step``); None (default) does not clip.
     num_threads : torch CPU threads for this call (restored after); None keeps
@@ -250,7 +257,7 @@ def sample(
         try:
             return sample(model, scheduler, cond, n_points, steps, guidance_scale, eta_correction, correction,
                           generator, measure_fn, correction_grad, batch_size, x_T, eta, return_trace,
-                          coord_scale_mm, correction_steps, None, clip_x0)
+                          coord_scale_mm, correction_steps, None, clip_x0, correction_max_step)
         finally:
             torch.set_num_threads(before)
     _check_common(model, scheduler, cond, guidance_scale)
@@ -258,6 +265,9 @@ def sample(
         raise SamplingError(f"correction_grad must be one of {CORRECTION_GRADS}, got {correction_grad!r}")
     if isinstance(eta_correction, bool) or not isinstance(eta_correction, (int, float)) or eta_correction < 0:
         raise SamplingError(f"eta_correction must be a number >= 0, got {eta_correction!r}")
+    if correction_max_step is not None and (isinstance(correction_max_step, bool) or not isinstance(
+            correction_max_step, (int, float)) or not correction_max_step > 0):
+        raise SamplingError(f"correction_max_step must be a positive number or None, got {correction_max_step!r}")
     B = cond.batch_size if cond is not None else (1 if batch_size is None else batch_size)
     if cond is not None and batch_size is not None and batch_size != B:
         raise SamplingError(f"batch_size {batch_size} does not match the condition batch {B}")
@@ -327,7 +337,11 @@ def sample(
             trace.append(loss.detach())
             if grad is not None:
                 grad = torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
-                x_prev = x_prev - eta_correction * factor * grad
+                delta = eta_correction * factor * grad
+                if correction_max_step is not None:
+                    norm = delta.norm(dim=-1, keepdim=True)
+                    delta = delta * (correction_max_step / norm.clamp_min(1e-30)).clamp(max=1.0)
+                x_prev = x_prev - delta
             x = x_prev.detach()
 
     points_mm = x * scale

@@ -14,10 +14,11 @@ Loss per step (Formula 9's text, weights configurable):
   bias (docs/parameters.md), and the network should learn shapes whose
   measured g matches, not shapes that cancel the estimator's bias.
 
-Both auxiliary terms are taken only where x0_hat means something, at
-timesteps t < ``aux_t_max`` (at t near T, sqrt(ab_t) ~ 0.006 and x0_hat is the
-noise amplified 160 times); L_cons, which costs ~20 network passes, every
-``cons_every`` steps on at most ``cons_batch`` clouds.
+Both auxiliary terms are taken only where x0_hat means something: CD at
+t < ``aux_t_max`` (at t near T, sqrt(ab_t) ~ 0.006 and x0_hat is the noise
+amplified 160 times), L_cons, which costs ~20 network passes, at
+t < ``cons_t_max``, every ``cons_every`` steps on at most ``cons_batch``
+clouds, with weight 0.05 instead of the paper's 0.5 (measured: docs/generate.md).
 
 Affordable on 2 CPU cores: every step sees a fresh random subset of
 ``points`` of each part's 16,384-point dense cloud (augmentation, and 2-4x
@@ -73,7 +74,8 @@ class TrainConfig:
     batch_size : clouds per step per process. points : points per cloud per step.
     lr, lr_min, warmup_steps : AdamW peak LR, cosine floor, linear warm-up.
     weight_decay, grad_clip, ema_decay : AdamW decay, global grad-norm clip, EMA decay.
-    w_cd, w_cons : weights of CD and L_cons (paper: 0.3 and 0.5).
+    w_cd, w_cons : weights of CD and L_cons (paper: 0.3 and 0.5; L_cons defaults to
+        0.05, see docs/generate.md, "Training").
     aux_t_max : CD only at timesteps t < aux_t_max.
     cons_t_max, cons_every, cons_batch : L_cons only at t < cons_t_max, every
         cons_every steps, on at most cons_batch clouds (g of a blurred x0_hat
@@ -91,7 +93,7 @@ class TrainConfig:
 
     data: str
     out: str
-    max_steps: int = 6500
+    max_steps: int = 5500
     batch_size: int = 16
     points: int = 1024
     lr: float = 1e-3
@@ -101,11 +103,11 @@ class TrainConfig:
     grad_clip: float = 1.0
     ema_decay: float = 0.999
     w_cd: float = 0.3
-    w_cons: float = 0.5
+    w_cons: float = 0.05  # paper: 0.5; measured to double the eps-MSE with this g (docs/generate.md)
     aux_t_max: int = 250
     cons_t_max: int = 50
     cons_start: int = 1500
-    cons_every: int = 1
+    cons_every: int = 8
     cons_batch: int = 4
     p_drop_all: float = 0.1
     p_drop_param: float = 0.3
@@ -123,7 +125,8 @@ class TrainConfig:
     model: DenoiserConfig = field(default_factory=DenoiserConfig)
 
     def __post_init__(self) -> None:
-        ints = ("max_steps", "batch_size", "points", "warmup_steps", "aux_t_max", "cons_t_max", "cons_start", "cons_every", "cons_batch",
+        ints = ("max_steps", "batch_size", "points", "warmup_steps", "aux_t_max", "cons_t_max", "cons_start",
+                "cons_every", "cons_batch",
                 "val_every", "val_parts", "val_sample_steps", "checkpoint_every", "log_every")
         for name in ints:
             v = getattr(self, name)
