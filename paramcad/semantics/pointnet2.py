@@ -46,7 +46,7 @@ class PointNet2Config:
     """Sizes of the classifier (defaults: the shipped model)."""
 
     # (npoint, radius in the unit ball, nsample, mini-PointNet widths); sized so
-    # that 4,500 steps of 16 clouds x 1,024 points train in ~20 min on one CPU thread
+    # that 3,000 steps of 16 clouds x 1,024 points train in ~13 min on one CPU thread
     sa1: tuple[int, float, int, tuple[int, ...]] = (128, 0.25, 16, (32, 32, 64))
     sa2: tuple[int, float, int, tuple[int, ...]] = (32, 0.5, 16, (64, 128))
     global_mlp: tuple[int, ...] = (128, 128)

@@ -72,8 +72,8 @@ class ClassifierTrainConfig:
 
     points: int = 1024  # points per cloud per step (random subset of the dense cloud)
     batch: int = 16
-    steps: int = 4500  # ~19 min at ~4 steps/s on one (shared) CPU thread
-    max_minutes: float = 20.0  # wall-time budget of the step loop; stops early when spent
+    steps: int = 3000  # ~13 min at ~3.7 steps/s on one (shared) CPU thread
+    max_minutes: float = 13.0  # wall-time budget of the step loop; stops early when spent
     lr: float = 2e-3
     weight_decay: float = 1e-4
     jitter: float = 0.002  # Gaussian jitter, share of the bounding diagonal
