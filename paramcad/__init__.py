@@ -49,6 +49,10 @@ _LAZY = {
 
 
 def __getattr__(name: str):
+    if name == "generate":  # the callable subpackage (torch): paramcad.generate(spec, ...)
+        import importlib
+
+        return importlib.import_module("paramcad.generate")
     if name in _LAZY:
         import importlib
 
@@ -83,6 +87,7 @@ __all__ = [
     "bounds_for",
     "classify",
     "dataset",
+    "generate",
     "make_part",
     "measure_cloud",
     "measure_mesh",

@@ -47,6 +47,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     summary = run_demo(args.out, per_family=args.per_family)
     print(f"wrote {len(summary['parts'])} parts under {args.out}")
+    ok = [r for r in summary.get("reconstructed", []) if "failed" not in r]
+    if summary.get("reconstructed"):
+        print(f"reconstructed {len(ok)} of {len(summary['reconstructed'])} parts to STEP (see summary.json)")
+    gen = summary.get("generated")
+    if gen:
+        dev = ", ".join(f"{k} {v:.3g}" for k, v in gen["samples"][0]["deviation"].items() if v is not None)
+        print(f"generated 1 part in {gen['seconds']:.1f} s under {args.out}/generated; |g - c|: {dev}")
     return 0
 
 
@@ -172,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Topic modules that add their own subcommands: each has ``register(subparsers)``
 # and imports its heavy dependencies inside the command functions only.
-_COMMAND_MODULES: tuple[str, ...] = ("paramcad.cli_benchmark", "paramcad.cli_reconstruct", "paramcad.cli_semantics")
+_COMMAND_MODULES: tuple[str, ...] = ("paramcad.cli_benchmark", "paramcad.cli_reconstruct", "paramcad.cli_generate", "paramcad.cli_semantics")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -9,6 +9,11 @@
    a time limit (``reconstruct_timeout``) so the demo stays within minutes;
    a part that fails or runs out of time is reported in ``summary.json``
    with the stage and the reason, not hidden.
+3. Generate a part with the shipped diffusion model from a request
+   (an electronics housing, 180 mm long, 2.5 mm walls, "symmetrical
+   structure" and "streamlined"; 200 DDIM steps with the Formula 10
+   correction) and write its cloud (PLY, NPZ), a PNG preview and the JSON of
+   requested and measured parameters under ``out/generated``.
 """
 
 from __future__ import annotations
@@ -16,7 +21,32 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["run_demo", "reconstruct_demo_part"]
+__all__ = ["run_demo", "reconstruct_demo_part", "generate_demo_part", "DEMO_REQUEST"]
+
+DEMO_REQUEST: dict[str, Any] = {"category": "electronics", "length": 180.0, "thickness": 2.5,
+                                "labels": ["symmetrical structure", "streamlined"]}
+
+
+def generate_demo_part(out_dir: str | Path, request: dict[str, Any] | None = None, steps: int = 200,
+                       seed: int = 0) -> dict[str, Any]:
+    """Generate one cloud for ``request`` (default ``DEMO_REQUEST``) and write PLY/NPZ/PNG/JSON; returns the JSON."""
+    from paramcad.generate.generator import generate
+    from paramcad.io import write_point_cloud
+    from paramcad.io.atomic import write_json_atomic
+    from paramcad.viz import plot_points
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    g = generate(dict(request or DEMO_REQUEST), n=1, points=2048, steps=steps, seed=seed)
+    summary = g.as_dict()
+    cloud = g.points[0]
+    files = {"ply": str(write_point_cloud(out / "generated_000.ply", cloud)),
+             "npz": str(write_point_cloud(out / "generated_000.npz", cloud)),
+             "png": str(plot_points(cloud, out / "generated_000.png", title="generated: electronics housing, "
+                                    "180 mm, 2.5 mm walls"))}
+    summary["samples"][0]["files"] = files
+    write_json_atomic(out / "generated.json", summary)
+    return summary
 
 
 def reconstruct_demo_part(part: Any, out_dir: str | Path, points: int = 2048, seed: int = 0) -> dict[str, Any]:
@@ -55,7 +85,7 @@ def _child(args: tuple, path: str) -> None:
 
 
 def run_demo(out: str | Path, per_family: int = 2, progress: bool = True, reconstruct: bool = True,
-             points: int = 2048, reconstruct_timeout: float = 150.0) -> dict[str, Any]:
+             points: int = 2048, reconstruct_timeout: float = 150.0, generate: bool = True) -> dict[str, Any]:
     """Write ``per_family`` parts of every family to ``out/parts`` and reconstruct the
     first of each from ``points`` sampled points; returns the summary (also in summary.json)."""
     import tempfile
@@ -92,5 +122,7 @@ def run_demo(out: str | Path, per_family: int = 2, progress: bool = True, recons
                     rec = {"name": part.name, "points": points,
                            "failed": f"time limit of {reconstruct_timeout:g} s reached"}
                 summary["reconstructed"].append(rec)
+    if generate:
+        summary["generated"] = generate_demo_part(out / "generated")
     write_json_atomic(out / "summary.json", summary)
     return summary
