@@ -102,7 +102,7 @@ def gmsh_imports_volume(step_path: str | Path) -> bool:
         gmsh.model.occ.importShapes(str(step_path))
         gmsh.model.occ.synchronize()
         return len(gmsh.model.getEntities(3)) >= 1
-    except Exception:
+    except Exception:  # gmsh's Python API raises plain Exception for any reader error
         return False
     finally:
         gmsh.finalize()
