@@ -25,8 +25,8 @@ parameters, category and labels):
   label vector, per sampler, beside the same score on the test parts' own
   clouds (the classifier's ceiling);
 * speed: seconds per shape at 200 / 50 / 20 DDIM steps for 1,000 - 25,000
-  points (no correction; and 2,048 points with the correction every step),
-  one thread; training seconds per epoch and the epoch where validation
+  points (no correction, median of 3; and 2,048 points with the correction
+  every step), at 1 and 2 torch threads; training seconds per epoch and the epoch where validation
   stopped improving, from the shipped checkpoint's run history if given.
 
 Each section's result is written to ``OUT/sections/<name>.json`` as it
@@ -188,25 +188,36 @@ def _semantic_consistency(parts: list[Any], clouds: dict[str, np.ndarray]) -> di
     return out
 
 
-def _speed(ck: Any) -> dict[str, Any]:
+def _speed(ck: Any, threads: tuple[int, ...] = (1, 2), repeats: int = 3) -> dict[str, Any]:
+    """Seconds per shape (median of ``repeats``) for every step count x resolution, at 1 and 2 threads;
+    the every-step correction once per step count (it takes ~10x longer)."""
     import torch
 
     from paramcad.generate.generator import generate
 
-    torch.set_num_threads(1)
+    req = {"category": "electronics", "length": 180.0}
     rows = []
-    for steps in _SPEED_STEPS:
-        for pts in _SPEED_POINTS:
-            t = time.perf_counter()
-            generate({"category": "electronics", "length": 180.0}, n=1, points=pts, steps=steps, correction=False,
-                     checkpoint=ck.path)
-            rows.append({"steps": steps, "points": pts, "correction": False, "seconds": time.perf_counter() - t})
-    for steps in _SPEED_STEPS:
-        t = time.perf_counter()
-        generate({"category": "electronics", "length": 180.0}, n=1, points=2048, steps=steps, correction=True,
-                 checkpoint=ck.path)
-        rows.append({"steps": steps, "points": 2048, "correction": True, "seconds": time.perf_counter() - t})
-    return {"rows": rows, "threads": 1}
+    before = torch.get_num_threads()
+    try:
+        for th in threads:
+            torch.set_num_threads(th)
+            generate(req, n=1, steps=20, correction=False, checkpoint=ck.path)  # warm-up
+            for steps in _SPEED_STEPS:
+                for pts in _SPEED_POINTS:
+                    ts = []
+                    for _ in range(repeats):
+                        t = time.perf_counter()
+                        generate(req, n=1, points=pts, steps=steps, correction=False, checkpoint=ck.path)
+                        ts.append(time.perf_counter() - t)
+                    rows.append({"steps": steps, "points": pts, "correction": False, "threads": th,
+                                 "seconds": float(np.median(ts)), "all": ts})
+                t = time.perf_counter()
+                generate(req, n=1, points=2048, steps=steps, correction=True, checkpoint=ck.path)
+                rows.append({"steps": steps, "points": 2048, "correction": True, "threads": th,
+                             "seconds": time.perf_counter() - t})
+    finally:
+        torch.set_num_threads(before)
+    return {"rows": rows, "threads": list(threads), "repeats": repeats}
 
 
 def _training(run: Path | None, ck: Any) -> dict[str, Any]:
@@ -323,16 +334,17 @@ def tables_markdown(res: dict[str, Any]) -> str:
         lines += ["", "Semantic consistency: cosine(classifier probabilities, requested labels), mean ± std", "",
                   "| samples | consistency |", "|---|---|"]
         lines += [f"| {m} | {v['mean']:.3f} ± {v['std']:.3f} |" for m, v in sc.items()]
-    lines += ["", "Seconds per shape (one thread)", "", "| steps | correction | " +
-              " | ".join(f"{p:,} pts" for p in _SPEED_POINTS) + " |", "|---|---|" + "---|" * len(_SPEED_POINTS)]
+    lines += ["", f"Seconds per shape (median of {res['speed'].get('repeats', 1)}; correction: one run)", "",
+              "| threads | steps | correction | " + " | ".join(f"{p:,} pts" for p in _SPEED_POINTS) + " |",
+              "|---|---|---|" + "---|" * len(_SPEED_POINTS)]
     sp = res["speed"]["rows"]
-    for steps in _SPEED_STEPS:
-        cells = [next((f"{r['seconds']:.2f}" for r in sp if r["steps"] == steps and r["points"] == p
-                       and not r["correction"]), "") for p in _SPEED_POINTS]
-        lines.append(f"| {steps} | off | " + " | ".join(cells) + " |")
-        cells = [next((f"{r['seconds']:.2f}" for r in sp if r["steps"] == steps and r["points"] == p
-                       and r["correction"]), "–") for p in _SPEED_POINTS]
-        lines.append(f"| {steps} | every step | " + " | ".join(cells) + " |")
+    for th in res["speed"].get("threads", [1]):
+        for steps in _SPEED_STEPS:
+            for corr, label in ((False, "off"), (True, "every step")):
+                cells = [next((f"{r['seconds']:.2f}" for r in sp if r["steps"] == steps and r["points"] == p
+                               and r["correction"] == corr and r.get("threads", 1) == th), "–")
+                         for p in _SPEED_POINTS]
+                lines.append(f"| {th} | {steps} | {label} | " + " | ".join(cells) + " |")
     tr = res["training"]
     lines += ["", "Training: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
                                            for k, v in tr.items() if not isinstance(v, dict))]
