@@ -385,16 +385,20 @@ def _kmeans(
 # ------------------------------------------------------------ patch checks
 
 
-def _patch_stats(topo: MeshTopology, labels: np.ndarray) -> dict[str, np.ndarray]:
-    """Per patch: faces, chi, boundary loops, pinched; vectorised over all patches."""
+def _half_edges(topo: MeshTopology, labels: np.ndarray) -> tuple[int, int, np.ndarray, np.ndarray,
+                                                                  np.ndarray, np.ndarray]:
+    """Flattened half-edges a -> b of every face: (nv, patches, a, b, twin face, label of the face)."""
     nf = len(topo.faces)
-    nv = len(topo.vertices)
-    p = int(labels.max()) + 1
     fi = np.repeat(np.arange(nf), 3)
     a = topo.faces.reshape(-1)
     b = topo.faces[:, [1, 2, 0]].reshape(-1)
     g = topo.twin_face.reshape(-1)
-    lab = labels[fi]
+    return len(topo.vertices), int(labels.max()) + 1, a, b, g, labels[fi]
+
+
+def _patch_stats(topo: MeshTopology, labels: np.ndarray) -> dict[str, np.ndarray]:
+    """Per patch: faces, chi, boundary loops, pinched; vectorised over all patches."""
+    nv, p, a, b, g, lab = _half_edges(topo, labels)
     bnd = lab != labels[g]
     n_f = np.bincount(labels, minlength=p)
     n_b = np.bincount(lab[bnd], minlength=p)
@@ -646,15 +650,8 @@ def extract_borders(
     corner, and borders whose two ends are one corner, get extra corners so
     that every border joins two distinct corners.
     """
-    nf = len(topo.faces)
-    nv = len(topo.vertices)
-    p = int(labels.max()) + 1
-    fi = np.repeat(np.arange(nf), 3)
-    a = topo.faces.reshape(-1)
-    b = topo.faces[:, [1, 2, 0]].reshape(-1)
-    g = topo.twin_face.reshape(-1)
+    nv, p, a, b, g, lab = _half_edges(topo, labels)
     eid = topo.face_edges.reshape(-1)
-    lab = labels[fi]
     rlab = labels[g]
     bnd = np.flatnonzero(lab != rlab)
     pv = np.unique(a * (p + 1) + lab)  # (vertex, label) pairs
