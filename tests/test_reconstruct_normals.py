@@ -98,14 +98,18 @@ def test_thin_wall_shell_dense_tilt_term_keeps_walls_apart():
     assert ok_hoppe < 0.8
 
 
-def test_thin_wall_shell_sparse_is_the_known_hard_case():
-    """At 2,048 points the spacing (~3.7 mm) exceeds the 2 mm wall: the two sides
-    cannot be told apart and about half of the signs are wrong. Pinned so that a
-    change (better or worse) is noticed."""
+def test_thin_wall_shell_sparse_is_the_known_hard_case_for_mst():
+    """At 2,048 points the spacing (~3.7 mm) exceeds the 2 mm wall: MST alone
+    cannot tell the two sides apart and about half of the signs are wrong. Pinned
+    so that a change is noticed; the default orientation ("signed", wall-side
+    priors) gets >= 90 % (tests/test_reconstruct_signed_orientation.py)."""
     p, truth, _ = A.box_shell(2048)
-    nrm, _ = estimate_normals(p)
+    nrm, _ = estimate_normals(p, orientation="mst")
     ok = (np.einsum("ij,ij->i", nrm, truth) > 0).mean()
     assert 0.4 < ok < 0.7
+    default, info = estimate_normals(p)
+    assert info["method"] == "signed"
+    assert (np.einsum("ij,ij->i", default, truth) > 0).mean() >= 0.9
 
 
 def test_bad_inputs_raise():

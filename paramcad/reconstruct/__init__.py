@@ -4,6 +4,7 @@ Pipeline of paper section II.D, one module per sub-stage::
 
     outliers.py   density outlier removal (mu - 2 sigma on log kNN density)
     normals.py    PCA normals, MST-consistent, outward (divergence-theorem sign)
+    signed_orientation.py  thin walls: signed graph + wall-side priors (default)
     poisson.py    screened Poisson (adobe-lagrange), largest component, small holes
     smoothing.py  Taubin / volume-constrained Laplacian, 20 x 0.3
     optimise.py   Formulas 12-15 by gradient descent in torch (when targets given)
@@ -146,9 +147,9 @@ def reconstruct_mesh(
     t = time.perf_counter()
     if given is None:
         nrm, ninfo = estimate_normals(pts, k=config.normals.k, orient_k=config.normals.orient_k,
-                                      gamma=config.normals.gamma)
-        report["normals"] = {"source": "pca", "components": ninfo["components"],
-                             "flipped_components": ninfo["flipped_components"]}
+                                      gamma=config.normals.gamma, orientation=config.normals.orientation)
+        report["normals"] = {"source": "pca", "orientation": ninfo.get("method", "mst"),
+                             "components": ninfo["components"], "flipped_components": ninfo["flipped_components"]}
     else:
         nrm = given
         report["normals"] = {"source": "given"}

@@ -49,6 +49,13 @@ class NormalConfig:
     k: tuple[int, ...] = (8, 12, 16, 24)  # ours: PCA sizes, least surface variation wins
     orient_k: int = 8                      # ours: kNN graph of the MST propagation
     gamma: float = 1.0                     # ours: edge-tilt term of the MST weight (0 = Hoppe)
+    orientation: str = "signed"            # ours: "signed" (wall-side priors, signed_orientation.py) or "mst"
+
+    def __post_init__(self) -> None:
+        if self.orientation not in ("signed", "mst"):
+            from paramcad.errors import SpecError
+
+            raise SpecError(f"NormalConfig.orientation must be 'signed' or 'mst', got {self.orientation!r}")
 
 
 @dataclass(frozen=True)

@@ -179,9 +179,21 @@ def estimate_normals(
     k: int | Sequence[int] = (8, 12, 16, 24),
     orient_k: int = 8,
     gamma: float = 1.0,
+    orientation: str = "signed",
 ) -> tuple[np.ndarray, dict]:
-    """PCA normals (``k``), consistently oriented and outward (``orient_k``, ``gamma``).
+    """PCA normals (``k``), consistently oriented and outward.
 
-    Returns ((n, 3) unit normals, info from :func:`orient_normals`).
+    orientation : "signed" (:func:`paramcad.reconstruct.signed_orientation.orient_normals_signed`,
+    the signed graph with wall-side priors, which falls back to MST where that
+    scores better) or "mst" (:func:`orient_normals` alone, Hoppe's propagation);
+    ``orient_k`` and ``gamma`` configure the MST graph in both.
+    Returns ((n, 3) unit normals, info from the orientation function).
     """
-    return orient_normals(points, pca_normals(points, k), k=orient_k, gamma=gamma)
+    raw = pca_normals(points, k)
+    if orientation == "mst":
+        return orient_normals(points, raw, k=orient_k, gamma=gamma)
+    if orientation == "signed":
+        from paramcad.reconstruct.signed_orientation import orient_normals_signed
+
+        return orient_normals_signed(points, raw, mst_k=orient_k, gamma=gamma)
+    raise PointCloudError(f"orientation: expected 'signed' or 'mst', got {orientation!r}")

@@ -1,0 +1,172 @@
+"""Normal orientation for thin-walled parts: a signed graph with wall-side priors.
+
+Hoppe's MST propagation (:func:`paramcad.reconstruct.normals.orient_normals`)
+fails on thin walls: at a rim the tree walks from one skin to the other and
+half the signs come out wrong (measured on the shell families: 46-52 % wrong
+signs at 2,048 and at 25,000 points). This module adds the information MST
+does not use.
+
+1. **Wall-side prior.** Where both skins of a wall fall in a point's
+   neighbourhood, the neighbours of the other skin have (a) normals parallel to
+   its own and (b) signed offsets ``(p_j - p_i) . n_i`` well away from zero, all
+   on one side: the material side. The outward normal points away from them.
+   Per point this gives a sign ``u_i`` and a confidence ``c_i`` in [0, 1]
+   (share of agreeing votes times ``min(1, votes / 3)``). Neighbours across a
+   crease are not parallel and do not vote, so edges of solids give no prior.
+2. **Signed graph.** kNN edges between points on one sheet (weight
+   ``w_ij = |n_i . n_j| exp(-(tilt_ij / tilt_scale)^2)``, tilt as in
+   ``normals.py``) want ``s_i = sign(n_i . n_j) s_j``. Relaxing the signs
+   ``s_i in {-1, 1}`` to reals, the energy
+
+       E(x) = sum_ij w_ij (x_i - sigma_ij x_j)^2 + mu sum_i c_i (x_i - u_i)^2
+
+   is minimised by one sparse linear solve ``(D - W_sigma + mu C) x = mu C u``
+   (a signed Laplacian, positive definite once every component has a prior;
+   a 1e-6 ridge keeps it so). The signs are ``sign(x)``.
+3. Components of the graph with almost no prior take the MST result; every
+   component is finally flipped outward by the divergence score; and the whole
+   answer is compared with plain MST on the discrete energy (violated edge
+   weight + ``mu`` x violated prior confidence): the lower one is returned.
+
+Measured on the seven families (2 parts each, ``docs/reconstruct.md``):
+wrong signs at 25,000 points 0.00-0.06 (MST: up to 0.52), at 2,048 points on
+the brackets and knobs 0.03-0.10 (MST: 0.46-0.50); the shells at 2,048 points
+(walls thinner than the spacing) stay hard.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix, diags
+from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import spsolve
+from scipy.spatial import cKDTree
+
+from paramcad.errors import PointCloudError
+from paramcad.reconstruct.outliers import validate_points
+
+__all__ = ["wall_side_prior", "orient_normals_signed"]
+
+
+def wall_side_prior(
+    points: np.ndarray,
+    normals: np.ndarray,
+    k: int = 16,
+    parallel_deg: float = 30.0,
+    offset_fraction: float = 0.35,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point outward sign from the other skin of a thin wall.
+
+    points : (n, 3) float, mm; normals : (n, 3) unit, any signs.
+    k : neighbours examined; parallel_deg : a neighbour votes when its normal is
+    within this angle of n_i (or of -n_i); offset_fraction : ... and when its
+    offset along n_i exceeds this fraction of the point's median neighbour distance.
+    Returns (u (n,) in {-1, +1}: multiply n_i by u_i to point away from the
+    other skin; confidence (n,) in [0, 1], 0 where no neighbour votes).
+    """
+    pts = validate_points(points, min_points=k + 1)
+    nrm = np.asarray(normals, dtype=np.float64)
+    if nrm.shape != pts.shape:
+        raise PointCloudError(f"normals: expected shape {pts.shape}, got {nrm.shape}")
+    dist, idx = cKDTree(pts).query(pts, k=k + 1)
+    nb = idx[:, 1:]
+    off = np.einsum("nkj,nj->nk", pts[nb] - pts[:, None], nrm)
+    spacing = np.median(dist[:, 1:], axis=1)
+    parallel = np.abs(np.einsum("nkj,nj->nk", nrm[nb], nrm)) > np.cos(np.radians(parallel_deg))
+    votes = parallel & (np.abs(off) > offset_fraction * spacing[:, None])
+    n_pos = (votes & (off > 0)).sum(axis=1)
+    n_neg = (votes & (off < 0)).sum(axis=1)
+    total = n_pos + n_neg
+    conf = np.abs(n_pos - n_neg) / np.maximum(total, 1) * np.minimum(1.0, total / 3.0)
+    return np.where(n_pos > n_neg, -1.0, 1.0), conf
+
+
+def orient_normals_signed(
+    points: np.ndarray,
+    normals: np.ndarray,
+    k: int = 10,
+    prior_k: int = 16,
+    tilt_scale: float = 0.3,
+    prior_weight: float = 1.0,
+    min_edge_weight: float = 0.05,
+    min_component_prior: float = 3.0,
+    mst_k: int = 8,
+    gamma: float = 1.0,
+    compare_mst: bool = True,
+    cross_wall: bool = True,
+) -> tuple[np.ndarray, dict]:
+    """Orient ``normals`` outward with the signed graph and wall-side priors (module docstring).
+
+    points : (n, 3) float, mm; normals : (n, 3) unit, any signs.
+    k : neighbours of the signed graph; prior_k : of :func:`wall_side_prior`;
+    tilt_scale : edge-tilt scale of the edge weight; prior_weight : mu;
+    min_edge_weight : lighter edges are dropped (they join sheets across creases);
+    min_component_prior : a graph component with less total prior confidence takes the MST signs;
+    mst_k, gamma : the MST fallback's graph (:func:`orient_normals`).
+    compare_mst : return the MST result where it has the lower energy (False: never).
+    Returns (oriented (n, 3) normals, info) with keys ``method`` ("signed" or
+    "mst", whichever has the lower energy), ``energy_signed``, ``energy_mst``,
+    ``prior_cover`` (share of points with confidence > 0.3), ``components``,
+    ``flipped_components`` and ``scores`` (as :func:`orient_normals`).
+    """
+    from paramcad.reconstruct.normals import _score, orient_normals
+
+    pts = validate_points(points, min_points=max(k, prior_k) + 1)
+    nrm = np.array(normals, dtype=np.float64, copy=True)
+    if nrm.shape != pts.shape or not np.all(np.isfinite(nrm)):
+        raise PointCloudError(f"normals: expected finite shape {pts.shape}, got {nrm.shape}")
+    n = pts.shape[0]
+    mst, mst_info = orient_normals(pts, nrm, k=mst_k, gamma=gamma)
+    u, conf = wall_side_prior(pts, nrm, k=prior_k)
+
+    dist, idx = cKDTree(pts).query(pts, k=k + 1)
+    rows = np.repeat(np.arange(n), k)
+    cols = idx[:, 1:].ravel()
+    e = pts[cols] - pts[rows]
+    elen = np.maximum(np.linalg.norm(e, axis=1), 1e-12)
+    dot = np.einsum("ij,ij->i", nrm[rows], nrm[cols])
+    tilt = (np.abs(np.einsum("ij,ij->i", e, nrm[rows])) + np.abs(np.einsum("ij,ij->i", e, nrm[cols]))) / (2 * elen)
+    w = np.abs(dot) * np.exp(-((tilt / tilt_scale) ** 2))
+    sigma = np.sign(dot)
+    if cross_wall:
+        # an edge to the other skin of a wall (a wall-side voter) wants opposite normals
+        spacing = np.median(dist[:, 1:], axis=1)
+        off = np.abs(np.einsum("ij,ij->i", e, nrm[rows]))
+        across = (np.abs(dot) > np.cos(np.radians(30.0))) & (off > 0.35 * spacing[rows])
+        w = np.where(across, np.abs(dot), w)
+        sigma = np.where(across, -sigma, sigma)
+    keep = w > min_edge_weight
+    rows, cols, w, sigma = rows[keep], cols[keep], w[keep], sigma[keep]
+
+    adj = coo_matrix((w, (rows, cols)), shape=(n, n)).tocsr()
+    adj = (adj + adj.T) * 0.5
+    signed = coo_matrix((w * sigma, (rows, cols)), shape=(n, n)).tocsr()
+    signed = (signed + signed.T) * 0.5
+    system = diags(np.asarray(adj.sum(axis=1)).ravel() + prior_weight * conf + 1e-6) - signed
+    x = spsolve(system.tocsc(), prior_weight * conf * u)
+    out = nrm * np.where(x >= 0, 1.0, -1.0)[:, None]
+
+    ncomp, labels = connected_components(adj, directed=False)
+    prior_mass = np.bincount(labels, weights=conf, minlength=ncomp)
+    weak = prior_mass[labels] < min_component_prior
+    out[weak] = mst[weak]
+    area = np.maximum(dist[:, -1], 1e-12) ** 2
+    flipped, scores = 0, []
+    for comp in range(ncomp):
+        m = labels == comp
+        s = _score(pts[m], out[m], area[m])
+        if s < 0:
+            out[m] = -out[m]
+            flipped += 1
+        scores.append(abs(s))
+
+    def energy(o: np.ndarray) -> float:
+        sg = np.sign(np.einsum("ij,ij->i", o, nrm))
+        return float(np.sum(w * (sg[rows] * sg[cols] * sigma < 0)) + prior_weight * np.sum(conf * (sg != u)))
+
+    e_signed, e_mst = energy(out), energy(mst)
+    info = {"energy_signed": e_signed, "energy_mst": e_mst, "prior_cover": float(np.mean(conf > 0.3))}
+    if compare_mst and e_mst < e_signed:
+        return mst, {**mst_info, **info, "method": "mst"}
+    return out, {**info, "method": "signed", "components": int(ncomp), "flipped_components": flipped,
+                 "scores": scores}

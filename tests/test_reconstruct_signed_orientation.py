@@ -1,0 +1,97 @@
+"""Signed-graph orientation with wall-side priors: sandwich oracle, thin-walled box, solids."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from paramcad.errors import PointCloudError, SpecError
+from paramcad.reconstruct import _analytic as A
+from paramcad.reconstruct.config import NormalConfig
+from paramcad.reconstruct.normals import estimate_normals, orient_normals, pca_normals
+from paramcad.reconstruct.signed_orientation import orient_normals_signed, wall_side_prior
+
+
+def _sandwich(n: int = 1200, gap: float = 2.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Two 60 x 60 mm sheets at z = 0 and z = gap: outward normals -z and +z."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(0, 60, size=(n, 2))
+    z = np.where(np.arange(n) % 2 == 0, 0.0, gap)
+    truth = np.zeros((n, 3))
+    truth[:, 2] = np.where(z > 0, 1.0, -1.0)
+    return np.column_stack([xy, z]), truth
+
+
+def test_wall_side_prior_points_away_from_the_other_sheet():
+    p, truth = _sandwich()
+    rng = np.random.default_rng(1)
+    raw = truth * rng.choice([-1.0, 1.0], size=(len(p), 1))
+    u, conf = wall_side_prior(p, raw)
+    oriented = raw * u[:, None]
+    interior = (p[:, :2] > 8).all(axis=1) & (p[:, :2] < 52).all(axis=1)
+    assert np.allclose(oriented[interior], truth[interior])
+    assert (conf[interior] > 0.6).mean() >= 0.95 and np.median(conf[interior]) == 1.0
+
+
+def test_wall_side_prior_is_silent_on_a_single_sheet_and_across_creases():
+    rng = np.random.default_rng(2)
+    flat = np.column_stack([rng.uniform(0, 60, size=(800, 2)), np.zeros(800)])
+    nrm = np.tile([0.0, 0.0, 1.0], (800, 1))
+    _, conf = wall_side_prior(flat, nrm)
+    assert conf.max() == 0.0
+    # an L of two perpendicular sheets: neighbours across the crease are not parallel
+    wall = np.column_stack([np.zeros(800), rng.uniform(0, 60, 800), rng.uniform(0, 60, 800)])
+    pts = np.vstack([flat, wall])
+    nrm2 = np.vstack([nrm, np.tile([1.0, 0.0, 0.0], (800, 1))])
+    _, conf2 = wall_side_prior(pts, nrm2)
+    assert conf2.max() == 0.0
+
+
+def test_sandwich_oriented_outward_where_mst_cannot_tell():
+    p, truth = _sandwich()
+    nrm, info = orient_normals_signed(p, np.tile([0.0, 0.0, 1.0], (len(p), 1)))
+    assert info["method"] == "signed"
+    assert (np.einsum("ij,ij->i", nrm, truth) > 0).mean() >= 0.97
+
+
+@pytest.mark.parametrize("n, signed_min", [(2048, 0.9), (8000, 0.9)])
+def test_thin_wall_box_shell_signed_beats_mst(n, signed_min):
+    """2 mm walls: at 2,048 and 8,000 points MST gets about half the signs right
+    (measured 0.53), the signed graph >= 0.9 (measured 0.96 and 0.94)."""
+    p, truth, _ = A.box_shell(n)
+    raw = pca_normals(p)
+    mst, _ = orient_normals(p, raw)
+    signed, info = orient_normals_signed(p, raw)
+    ok = lambda x: (np.einsum("ij,ij->i", x, truth) > 0).mean()  # noqa: E731
+    assert ok(mst) < 0.7
+    assert ok(signed) >= signed_min
+    assert info["method"] == "signed" and info["energy_signed"] < info["energy_mst"]
+
+
+def test_solids_keep_every_normal_outward():
+    for p, truth in (A.sphere(2048)[:2], A.torus(2048)[:2]):
+        nrm, info = estimate_normals(p, orientation="signed")
+        assert (np.einsum("ij,ij->i", nrm, truth) > 0).all()
+
+
+def test_result_does_not_depend_on_input_signs():
+    p, truth, _ = A.box_shell(2048)
+    raw = pca_normals(p)
+    flips = np.random.default_rng(4).choice([-1.0, 1.0], size=(len(p), 1))
+    a, _ = orient_normals_signed(p, raw)
+    b, _ = orient_normals_signed(p, raw * flips)
+    assert (np.einsum("ij,ij->i", a, b) > 0).mean() >= 0.99
+
+
+def test_bad_inputs_raise():
+    p, n, _ = A.sphere(200)
+    with pytest.raises(PointCloudError, match="normals"):
+        orient_normals_signed(p, n[:50])
+    bad = n.copy()
+    bad[3] = np.nan
+    with pytest.raises(PointCloudError, match="normals"):
+        orient_normals_signed(p, bad)
+    with pytest.raises(PointCloudError, match="orientation"):
+        estimate_normals(p, orientation="random")
+    with pytest.raises(SpecError, match="orientation"):
+        NormalConfig(orientation="hoppe")
