@@ -14,18 +14,26 @@ Detection (:func:`detect_primitives`, after Schnabel, Wahl & Klein 2007,
 "Efficient RANSAC for point-cloud shape detection"):
 
 1. Hypotheses, many at once. A plane from one point and its normal; a
-   cylinder from two points with normals, the second drawn among the first
-   one's spatial neighbours (local sampling: the chance that both lie on the
-   same small surface is then high): axis ``a = n1 x n2``, centre where the
+   cylinder from two points with normals, the second drawn within a random
+   distance of the first (log-uniform between the neighbour spacing and a
+   quarter of the diagonal: local sampling, so both likely lie on one
+   surface, at any point density): axis ``a = n1 x n2``, centre where the
    normal lines meet in the plane perpendicular to ``a``.
 2. Score, vectorised over hypotheses x points: the weight of the points within
    ``distance_threshold`` of the surface whose normal is within
    ``angle_threshold_deg`` of the surface normal (sign ignored).
 3. The best few hypotheses are refined by least squares on their inliers
    (re-classified twice) and reduced to their largest connected part by the
-   optional ``component`` callback (e.g. mesh connectivity); the best
-   refined one is kept if its support reaches ``min_support``.
-4. Its points are removed and 1-3 repeat until ``max_failures`` rounds in a
+   optional ``component`` callback (e.g. mesh connectivity).
+4. Acceptance test of the inlier set (:func:`_consistent`): a band cut
+   through a surface that bends away from the model (a plane on a dome, a
+   cylinder on a torus, a plane across two parallel faces closer than the
+   band) spreads the residuals over the band and turns the normals
+   systematically across the inliers; the right model leaves noise. A
+   hypothesis that fails is refitted with the band halved (up to ``bands``
+   widths: parallel faces and the two sides of a thin wall separate), then
+   dropped. The best accepted one is kept if its support reaches ``min_support``.
+5. Its points are removed and 1-4 repeat until ``max_failures`` rounds in a
    row find nothing, or ``max_models`` models are found.
 
 Least squares: planes by weighted PCA; circles by the algebraic fit of Kasa
@@ -462,6 +470,33 @@ def _cylinder_hypotheses(
     return _Hyp("cylinder", axis[keep], centre[keep], r[keep])
 
 
+def _partners(
+    tree: cKDTree,
+    p: np.ndarray,
+    seeds: np.ndarray,
+    alive: np.ndarray,
+    scale: tuple[float, float],
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """A random alive partner of each seed (global indices, -1: none) within a random distance.
+
+    The distance bound of each seed is log-uniform in ``scale`` (mm): two
+    normals of a cylinder of radius r differ by d / r rad at distance d, so
+    the pair defines the axis only when d is a sizeable share of r, and the
+    pair lies on one surface only when d is below the surface's size. A fixed
+    number of nearest neighbours would tie d to the point density (denser
+    clouds: closer partners, nearly parallel normals, no hypothesis).
+    """
+    radii = np.exp(rng.uniform(np.log(scale[0]), np.log(scale[1]), size=len(seeds)))
+    out = np.full(len(seeds), -1, dtype=np.intp)
+    for i, (s, nb) in enumerate(zip(seeds, tree.query_ball_point(p[seeds], radii))):
+        nb = np.asarray(nb, dtype=np.intp)
+        nb = nb[alive[nb] & (nb != s)]
+        if len(nb):
+            out[i] = nb[rng.integers(len(nb))]
+    return out
+
+
 def _classify(
     hyp: _Hyp, p: np.ndarray, n: np.ndarray, dist_thr: float, cos_thr: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -513,6 +548,109 @@ def _distances(model: Plane | Cylinder, p: np.ndarray, n: np.ndarray) -> tuple[n
     return np.abs(d), np.abs(np.einsum("ij,ij->i", model.normal_at(p), n))
 
 
+def _bending(model: Plane | Cylinder, p: np.ndarray, n: np.ndarray) -> tuple[float, float]:
+    """How the point normals turn away from the model across the inliers.
+
+    p, n : (k, 3) inlier points (mm) and unit normals (any sign). The normal
+    deviations delta_i (tangent part of n_i, radians for small angles) are
+    regressed on the surface coordinates u_i (plane: in-plane; cylinder: arc
+    length and axial coordinate, mm): delta ~ c + J u. On the right model
+    delta is noise and J ~ 0; on a region that bends away (a plane on a dome,
+    a cylinder on a torus or on the dome beside it) J is the missing
+    curvature (1/mm). Returns (B, S): the RMS angle that J explains over the
+    inliers, and the RMS angle left unexplained (noise), both radians.
+    """
+    if isinstance(model, Plane):
+        e1, e2 = orthonormal_frame(model.normal)
+        m = np.broadcast_to(model.normal, p.shape)
+        q = p - p.mean(axis=0)
+        u = np.column_stack([q @ e1, q @ e2])
+        t1, t2 = np.broadcast_to(e1, p.shape), np.broadcast_to(e2, p.shape)
+    else:
+        t, _, m = model.radial(p)
+        a = model.direction
+        e1, e2 = orthonormal_frame(a)
+        ang = np.arctan2(m @ e2, m @ e1)
+        ref = np.arctan2(np.sin(ang).mean(), np.cos(ang).mean())
+        u = np.column_stack([np.angle(np.exp(1j * (ang - ref))) * model.radius, t - t.mean()])
+        t1, t2 = np.cross(a, m), np.broadcast_to(a, p.shape)
+    s = np.sign(np.einsum("ij,ij->i", n, m))
+    s[s == 0] = 1.0
+    d = np.column_stack([np.einsum("ij,ij->i", n, t1), np.einsum("ij,ij->i", n, t2)]) * s[:, None]
+    if len(p) < 4:
+        return 0.0, float(np.sqrt((d * d).sum(axis=1).mean()))
+    x = np.column_stack([u - u.mean(axis=0), np.ones(len(u))])
+    coef, *_ = np.linalg.lstsq(x, d, rcond=None)
+    pred = x[:, :2] @ coef[:2]
+    res = d - x @ coef
+    return float(np.sqrt((pred * pred).sum(axis=1).mean())), float(np.sqrt((res * res).sum(axis=1).mean()))
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    o = np.argsort(x)
+    cw = np.cumsum(w[o])
+    return float(x[o][min(int(np.searchsorted(cw, 0.5 * cw[-1])), len(x) - 1)])
+
+
+def _fit_band(
+    model: Plane | Cylinder,
+    pa: np.ndarray,
+    na: np.ndarray,
+    wa: np.ndarray,
+    idx: np.ndarray,
+    band: float,
+    cos_thr: float,
+    component: Callable[[np.ndarray], np.ndarray] | None,
+) -> tuple[Plane | Cylinder, np.ndarray]:
+    """Refine a hypothesis on its inliers within ``band`` mm (twice), then its final inliers.
+
+    pa, na, wa : the points still unassigned, idx their global indices.
+    Returns the model and the inliers' global indices (sorted, after ``component``).
+    """
+    for _ in range(2):  # refine - reclassify
+        d, c = _distances(model, pa, na)
+        inl = np.flatnonzero((d <= band) & (c >= cos_thr))
+        if len(inl) < 3:
+            break
+        model = _refit(model, pa[inl], na[inl], wa[inl])
+    d, c = _distances(model, pa, na)
+    glob = idx[np.flatnonzero((d <= band) & (c >= cos_thr))]
+    if component is not None and len(glob):
+        glob = np.unique(np.asarray(component(glob), dtype=np.intp))
+    return model, glob
+
+
+def _consistent(
+    model: Plane | Cylinder,
+    p: np.ndarray,
+    n: np.ndarray,
+    w: np.ndarray,
+    dist: np.ndarray,
+    band: float,
+    angle: float,
+    max_residual: float,
+    max_bending: float,
+) -> bool:
+    """Is the model the surface of its inliers, or a band cut through another surface?
+
+    p, n, w : (k, ...) inlier points (mm), normals, weights; dist (k,) their
+    distances to the model (mm); band : the inlier distance (mm); angle : the
+    inlier angle (rad).
+    1. Residuals: a band through a surface that bends away from the model
+       spreads the distances over [0, band] (median about band / 2); on the
+       right model they are noise, and with the usual choice band >= 2.7 sigma
+       the median |residual| (0.674 sigma) is at most band / 4. Accept only a
+       weighted median <= ``max_residual`` x band.
+    2. Bending (:func:`_bending`): the normals may not turn across the inliers
+       by more than ``max_bending`` x angle (RMS) unless that is below the
+       normals' own scatter about the fitted trend.
+    """
+    if len(dist) == 0 or _weighted_median(dist, w) > max_residual * band:
+        return False
+    bend, scatter = _bending(model, p, n)
+    return bool(bend <= max(max_bending * angle, scatter))
+
+
 def _refit(model: Plane | Cylinder, p: np.ndarray, n: np.ndarray, w: np.ndarray) -> Plane | Cylinder:
     if isinstance(model, Plane):
         return refine_plane(model, p, w) if len(p) >= 3 else model
@@ -545,6 +683,9 @@ def detect_primitives(
     score_sample: int = 4000,
     seed: int = 0,
     block: int = 4_000_000,
+    max_median_residual: float = 0.2,
+    max_bending: float = 0.25,
+    bands: int = 3,
 ) -> list[Detection]:
     """Greedy RANSAC detection of planes and cylinders (see the module docstring).
 
@@ -556,8 +697,9 @@ def detect_primitives(
     min_support : least inlier weight (after ``component``) of a model.
     kinds : which models to look for; when both fit, the one with the larger
         support wins each round.
-    hypotheses : hypotheses per kind per round; neighbours : the partner of a
-        cylinder seed is drawn among its ``neighbours`` nearest points.
+    hypotheses : hypotheses per kind per round; neighbours : the shortest
+        partner distance of a cylinder seed is the median distance to the
+        ``neighbours``-th nearest point.
     radius_range : (min, max) cylinder radius, mm.
     component : callable ``(inlier indices) -> kept indices``, optional: keeps
         the connected part of an inlier set (indices into ``points``).
@@ -570,6 +712,13 @@ def detect_primitives(
     sample_by_weight : draw seeds in proportion to ``weights`` (default:
         uniformly over the points still unassigned; on adaptive meshes the
         small curved regions then get more seeds).
+    max_median_residual : the inliers' weighted median distance may be at
+        most this share of the band (0.2: a band >= 3.4 sigma of the noise
+        keeps the right model; a band through a bending surface has ~0.5).
+    max_bending : RMS normal turn across the inliers (fitted linear trend)
+        allowed, as a share of the angle threshold, unless below the
+        normals' scatter about the trend.
+    bands : band widths tried per hypothesis (distance_threshold, /2, /4 ...).
     Returns the detections in the order found; their inlier sets are
     disjoint. Deterministic for a given ``seed``.
     """
@@ -583,13 +732,20 @@ def detect_primitives(
     bad = set(kinds) - {"plane", "cylinder"}
     if bad or not kinds:
         raise ValueError(f"kinds must be a non-empty subset of ('plane', 'cylinder'), got {tuple(kinds)!r}")
-    cos_thr = float(np.cos(np.radians(angle_threshold_deg)))
+    angle = float(np.radians(angle_threshold_deg))
+    cos_thr = float(np.cos(angle))
     min_sin = float(np.sin(np.radians(max(angle_threshold_deg, 2.0))))
     rng = np.random.default_rng(seed)
     alive = np.ones(len(p), dtype=bool)
-    tree = cKDTree(p) if "cylinder" in kinds else None
-    k_nn = int(min(neighbours + 1, len(p)))
-    nbr = tree.query(p, k=k_nn)[1] if tree is not None and k_nn > 1 else None
+    tree = cKDTree(p) if "cylinder" in kinds and len(p) > 1 else None
+    if tree is not None:
+        # partner distances: log-uniform between the `neighbours`-th neighbour
+        # spacing and a quarter of the diagonal, whatever the point density
+        k_nn = int(min(neighbours + 1, len(p)))
+        probe = p[rng.choice(len(p), size=min(len(p), 512), replace=False)]
+        near = float(np.median(tree.query(probe, k=k_nn)[0][:, -1]))
+        far = 0.25 * float(np.linalg.norm(np.ptp(p, axis=0)))
+        scale = (max(near, 1e-9), max(far, near, 1e-9))
     found: list[Detection] = []
     failures = 0
     while len(found) < max_models and failures < max_failures:
@@ -604,16 +760,13 @@ def detect_primitives(
             if kind == "plane":
                 hyp = _plane_hypotheses(pa, na, seeds)
             else:
-                if nbr is None:
+                if tree is None:
                     continue
-                gseeds = idx[seeds]
-                cols = rng.integers(1, k_nn, size=hypotheses)
-                gpart = nbr[gseeds, cols]
-                okp = alive[gpart]
-                # partners are global indices; map alive ones to local positions
+                part = _partners(tree, p, idx[seeds], alive, scale, rng)
+                okp = part >= 0
                 local = np.full(len(p), -1)
                 local[idx] = np.arange(len(idx))
-                hyp = _cylinder_hypotheses(pa, na, seeds[okp], local[gpart[okp]], min_sin, radius_range)
+                hyp = _cylinder_hypotheses(pa, na, seeds[okp], local[part[okp]], min_sin, radius_range)
             if len(hyp.a) == 0:
                 continue
             sub = rng.choice(len(idx), size=score_sample, replace=False) if len(idx) > score_sample else slice(None)
@@ -621,33 +774,30 @@ def detect_primitives(
             for i in np.argsort(-sc)[:candidates]:
                 proposals.append((float(sc[i]), _model_of(hyp, int(i))))
         best: tuple[float, Detection] | None = None
-        for _, model in sorted(proposals, key=lambda t: -t[0]):
-            inl = np.empty(0, dtype=np.intp)
-            for _ in range(2):  # refine - reclassify
-                d, c = _distances(model, pa, na)
-                inl = np.flatnonzero((d <= distance_threshold) & (c >= cos_thr))
-                if len(inl) < 3:
+        for _, hyp0 in sorted(proposals, key=lambda t: -t[0]):
+            for shrink in range(bands):  # the band halves while the inliers fail the residual test
+                band = distance_threshold * 0.5**shrink
+                model, glob = _fit_band(hyp0, pa, na, wa, idx, band, cos_thr, component)
+                if isinstance(model, Cylinder) and not (radius_range[0] <= model.radius <= radius_range[1]):
                     break
-                model = _refit(model, pa[inl], na[inl], wa[inl])
-            d, c = _distances(model, pa, na)
-            inl = np.flatnonzero((d <= distance_threshold) & (c >= cos_thr))
+                support = float(w[glob].sum())
+                if support < min_support:
+                    break
+                dg = _distances(model, p[glob], n[glob])[0]
+                if _consistent(model, p[glob], n[glob], w[glob], dg, band, angle, max_median_residual,
+                               max_bending):
+                    break
+            else:
+                continue
+            if support < min_support or (best is not None and support <= best[0]):
+                continue
             if isinstance(model, Cylinder) and not (radius_range[0] <= model.radius <= radius_range[1]):
-                continue
-            glob = idx[inl]
-            if component is not None and len(glob):
-                glob = np.unique(np.asarray(component(glob), dtype=np.intp))
-            support = float(w[glob].sum())
-            if support < min_support:
-                continue
-            if best is not None and support <= best[0]:
                 continue
             if accept is not None and not accept(model, glob):
                 continue
-            if best is None or support > best[0]:
-                dg = np.abs(_distances(model, p[glob], n[glob])[0])
-                rms = float(np.sqrt((w[glob] * dg * dg).sum() / max(w[glob].sum(), 1e-300)))
-                kind_s: Kind = "plane" if isinstance(model, Plane) else "cylinder"
-                best = (support, Detection(kind_s, model, np.sort(glob), support, rms))
+            rms = float(np.sqrt((w[glob] * dg * dg).sum() / max(w[glob].sum(), 1e-300)))
+            kind_s: Kind = "plane" if isinstance(model, Plane) else "cylinder"
+            best = (support, Detection(kind_s, model, np.sort(glob), support, rms))
         if best is None:
             failures += 1
             continue

@@ -11,6 +11,7 @@ from paramcad.errors import PointCloudError
 from paramcad.primitives import (
     Cylinder,
     Plane,
+    _bending,
     _classify,
     _cylinder_hypotheses,
     _Hyp,
@@ -278,3 +279,77 @@ def test_detection_is_deterministic():
     assert len(d1) == len(d2) == 1
     assert np.array_equal(d1[0].inliers, d2[0].inliers)
     assert isinstance(d1[0].model, Cylinder) and not isinstance(d1[0].model, Plane)
+
+
+# ------------------------------------------------- density, acceptance test
+
+
+def _sphere_cap(rng, n, radius, half_angle_deg):
+    """Points and outward normals uniform by area on a spherical cap about +z."""
+    z = rng.uniform(np.cos(np.radians(half_angle_deg)), 1.0, n)
+    phi = rng.uniform(0, 2 * np.pi, n)
+    s = np.sqrt(1 - z * z)
+    nrm = np.column_stack([s * np.cos(phi), s * np.sin(phi), z])
+    return radius * nrm, nrm
+
+
+@pytest.mark.parametrize("n", [2000, 16000])
+def test_cylinder_is_found_at_any_density(n):
+    """Partners are drawn by distance, not by neighbour rank: a large cylinder
+    (r = 60 mm) is found in a dense cloud too (24 nearest neighbours of 16,000
+    points are ~1.5 mm apart: normals 1.4 deg apart, below the 10 deg a pair
+    needs, so no hypothesis came from them before)."""
+    rng = np.random.default_rng(11)
+    p, nrm = _cylinder_points(rng, n, np.zeros(3), np.array([0, 0, 1.0]), 60.0, length=40, span=np.pi)
+    det = ransac_cylinders(p, nrm, distance_threshold=0.5, min_support=0.05 * n, seed=0)
+    assert len(det) == 1
+    assert det[0].model.radius == pytest.approx(60.0, abs=1e-6)
+    assert len(det[0].inliers) == n
+
+
+def test_bending_of_a_plane_on_a_sphere_is_the_missing_curvature():
+    """Normals of a sphere (radius R) deviate from a tangent plane by u / R
+    (u in-plane offset): the linear trend explains all of it."""
+    rng = np.random.default_rng(12)
+    p, nrm = _sphere_cap(rng, 3000, 100.0, 8.0)
+    plane = fit_plane(p, normals=nrm)
+    bend, scatter = _bending(plane, p, nrm)
+    q = p - p.mean(axis=0)
+    u = q - np.outer(q @ plane.normal, plane.normal)
+    # exact for small angles: tangent part of n is u / R
+    assert bend == pytest.approx(np.sqrt((u * u).sum(axis=1).mean()) / 100.0, rel=0.02)
+    assert scatter < 0.05 * bend
+    flat, fn = _plane_points(rng, 2000, np.array([0, 0, 1.0]), 0.0)
+    b0, s0 = _bending(fit_plane(flat), flat, _noisy_normals(rng, fn, 2.0))
+    assert b0 < 0.1 * s0  # noise only: no trend
+
+
+def test_no_plane_or_cylinder_on_a_dome():
+    """A spherical cap (R 80 mm, 40 deg) holds neither a plane nor a cylinder:
+    every band cut through it fails the residual or bending test."""
+    rng = np.random.default_rng(13)
+    p, nrm = _sphere_cap(rng, 4000, 80.0, 40.0)
+    det = detect_primitives(p, nrm, distance_threshold=0.8, min_support=80, seed=0)
+    assert det == []
+    # without the test (median residual up to the whole band, any bending)
+    loose = detect_primitives(p, nrm, distance_threshold=0.8, min_support=80, seed=0,
+                              max_median_residual=1.0, max_bending=10.0)
+    assert len(loose) >= 3
+
+
+def test_two_parallel_planes_closer_than_the_band_are_separated():
+    """Two parallel planes 1 mm apart with a 1.5 mm band: the first fit takes
+    both (median residual ~0.5 mm, a third of the band); the band is halved,
+    and each plane comes out alone and exact."""
+    rng = np.random.default_rng(14)
+    a, an = _plane_points(rng, 1500, np.array([0, 0, 1.0]), 0.0, (60, 60))
+    b, bn = _plane_points(rng, 1500, np.array([0, 0, 1.0]), 1.0, (60, 60))
+    b[:, 0] += 20.0
+    p, nrm = np.vstack([a, b]), np.vstack([an, bn])
+    det = ransac_planes(p, nrm, distance_threshold=1.5, min_support=300, seed=0)
+    assert len(det) == 2
+    offsets = sorted(abs(d.model.offset) for d in det)
+    assert offsets[0] == pytest.approx(0.0, abs=1e-9) and offsets[1] == pytest.approx(1.0, abs=1e-9)
+    assert sorted(len(d.inliers) for d in det) == [1500, 1500]
+    merged = ransac_planes(p, nrm, distance_threshold=1.5, min_support=300, seed=0, bands=1)
+    assert all(len(d.inliers) != 1500 for d in merged)
