@@ -1,6 +1,8 @@
-"""The denoiser: config, permutation equivariance, Formula 7 attention, condition masking, speed, training."""
+"""The denoiser: config, permutation equivariance, Formula 7 attention, the local k-NN block, condition masking,
+training."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,7 +11,8 @@ import torch
 from paramcad.errors import PointCloudError, SpecError
 from paramcad.generate.conditioning import NO_CATEGORY, Condition, denormalise_params, normalise_params
 from paramcad.generate.losses import denoising_loss
-from paramcad.generate.model import ConditionAttention, Denoiser, DenoiserConfig, count_parameters
+from paramcad.generate.model import (ConditionAttention, Denoiser, DenoiserConfig, LocalBlock, count_parameters,
+                                     knn_indices)
 from paramcad.generate.schedulers import DDPMScheduler
 from paramcad.spec import DesignSpec, ParameterVector
 from paramcad.spec.labels import LABEL_NAMES
@@ -72,9 +75,21 @@ def test_bad_config_raises(kw):
 
 def test_default_size():
     m = Denoiser()
-    # pinned: a change of architecture shows here (and in the timing below)
-    assert count_parameters(m) == 1_750_979
+    # pinned: a change of architecture shows here; v1 (no local blocks) had 1,750,979
+    assert count_parameters(m) == 1_803_491
+    assert count_parameters(Denoiser(DenoiserConfig(local_blocks=0))) == 1_750_979
     assert 1_000_000 <= count_parameters(m) <= 2_000_000
+
+
+def test_config_without_local_fields_is_the_v1_architecture():
+    v1 = {k: v for k, v in DenoiserConfig().to_dict().items() if not k.startswith("local_")}
+    cfg = DenoiserConfig.from_dict(v1)
+    assert cfg.local_blocks == 0 and len(Denoiser(cfg).local) == 0
+    assert DenoiserConfig().local_blocks == 2  # new models get the local blocks
+    assert DenoiserConfig.from_dict({**v1, "local_blocks": 1}).local_blocks == 1
+    for kw in (dict(local_blocks=-1), dict(local_k=0), dict(local_width=0), dict(local_rel_scale=0.0)):
+        with pytest.raises(SpecError, match=next(iter(kw))):
+            DenoiserConfig(**kw)
 
 
 # -- Formula 7 attention ---------------------------------------------------------------------------
@@ -120,6 +135,82 @@ def test_permutation_equivariance(cfg, n):
     assert out.shape == (2, n, 3)
     assert torch.allclose(out_p, out[:, perm], atol=1e-5, rtol=0)
     assert float(out.std()) > 1e-3  # not trivially zero
+
+
+# -- local k-NN block ---------------------------------------------------------------------------
+@pytest.mark.parametrize("B, N, k", [(2, 2048, 16), (3, 1000, 16), (2, 50, 8), (1, 5, 16), (1, 3000, 16)])
+def test_knn_indices_are_the_brute_force_neighbours(B, N, k):
+    x = torch.randn(B, N, 3, generator=torch.Generator().manual_seed(N))
+    got = knn_indices(x, k, chunk=700)  # several query chunks, padded column groups for N % 16 != 0
+    want = torch.cdist(x, x).topk(min(k, N), dim=-1, largest=False).indices
+    assert got.shape == (B, N, min(k, N))
+    assert torch.equal(got.sort(-1).values, want.sort(-1).values)
+    assert torch.equal(got[..., 0], torch.arange(N).expand(B, -1))  # each point is its own nearest
+
+
+def _edge_reference(blk: LocalBlock, z, x, idx):
+    """The EdgeConv layer edge by edge: max_j LeakyReLU(W1 h_j + W2' h_i + P s (x_j - x_i)), then the MLP."""
+    h = blk.norm(z)
+    hj = torch.stack([h[b][idx[b]] for b in range(len(z))])  # (B, N, k, W)
+    xj = torch.stack([x[b][idx[b]] for b in range(len(z))])
+    e = torch.nn.functional.leaky_relu(blk.nbr(hj) + blk.ctr(h)[:, :, None]
+                                       + blk.pos((xj - x[:, :, None]) * blk.rel_scale), 0.2).amax(dim=2)
+    return z + blk.out(torch.nn.functional.silu(blk.mid(e)))
+
+
+def test_local_block_equals_edge_by_edge_edgeconv_in_value_and_gradient():
+    torch.manual_seed(0)
+    blk = LocalBlock(width=24, hidden=16, rel_scale=20.0)
+    assert float(blk.out.weight.detach().abs().sum() + blk.out.bias.detach().abs().sum()) == 0.0  # zero-init
+    z = torch.randn(2, 90, 24)
+    assert torch.equal(blk(z, torch.randn(2, 90, 3), knn_indices(torch.randn(2, 90, 3), 8)), z)
+    with torch.no_grad():
+        blk.out.weight.normal_(0, 0.3)
+    x = torch.randn(2, 90, 3) * 0.1
+    idx = knn_indices(x, 8)
+    z1, z2 = z.clone().requires_grad_(True), z.clone().requires_grad_(True)
+    fast, ref = blk(z1, x, idx), _edge_reference(blk, z2, x, idx)
+    assert fast.shape == (2, 90, 24)
+    torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+    with torch.no_grad():
+        torch.testing.assert_close(blk(z, x, idx), ref, rtol=1e-5, atol=1e-5)  # the inference path
+    (fast.square().sum()).backward()
+    (ref.square().sum()).backward()
+    torch.testing.assert_close(z1.grad, z2.grad, rtol=1e-4, atol=1e-5)
+    assert float(z1.grad.abs().max()) > 0
+
+
+def test_local_blocks_with_v1_weights_compute_the_v1_function():
+    v1 = _randomise(Denoiser(replace(TINY, local_blocks=0)))
+    v2 = Denoiser(replace(TINY, local_blocks=2, local_k=8)).eval()
+    missing, unexpected = v2.load_state_dict(v1.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith("local.") for k in missing)
+    x, c = torch.randn(2, 200, 3), _cond(2)
+    with torch.no_grad():
+        assert torch.equal(v2(x, torch.tensor([5, 600]), c), v1(x, torch.tensor([5, 600]), c))
+        for p in v2.local.parameters():  # and the blocks do change it once trained
+            p.add_(0.1)
+        assert not torch.allclose(v2(x, 5, c), v1(x, 5, c))
+
+
+def test_local_block_sees_neighbours_only():
+    """Moving far-away points leaves a point's local-block contribution alone; moving its neighbours does not."""
+    torch.manual_seed(0)
+    blk = LocalBlock(width=16, hidden=8, rel_scale=20.0)
+    with torch.no_grad():
+        blk.out.weight.normal_(0, 0.3)
+    x = torch.cat([torch.randn(1, 20, 3) * 0.01, torch.randn(1, 80, 3) * 0.01 + 5.0], dim=1)
+    z = torch.randn(1, 100, 16)
+    base = blk(z, x, knn_indices(x, 8))
+    x2 = x.clone()
+    x2[:, 20:] += 0.3
+    with torch.no_grad():
+        moved_far = blk(z, x2, knn_indices(x2, 8))
+        x3 = x.clone()
+        x3[:, 1:20] *= 3
+        moved_near = blk(z, x3, knn_indices(x3, 8))
+    torch.testing.assert_close(moved_far[:, :20], base[:, :20])
+    assert not torch.allclose(moved_near[:, 0], base[:, 0])
 
 
 def test_any_number_of_points_and_batch_independence():

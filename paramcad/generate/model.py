@@ -48,7 +48,7 @@ from torch import nn
 from paramcad.errors import PointCloudError, SpecError
 from paramcad.generate.conditioning import N_LABELS, N_PARAMS, NO_CATEGORY, Condition
 
-__all__ = ["DenoiserConfig", "Denoiser", "ConditionAttention", "timestep_embedding", "count_parameters"]
+__all__ = ["DenoiserConfig", "Denoiser", "ConditionAttention", "LocalBlock", "knn_indices", "timestep_embedding", "count_parameters"]
 
 
 @dataclass(frozen=True)
@@ -66,6 +66,13 @@ class DenoiserConfig:
     time_dim : sinusoidal timestep embedding width.
     num_train_timesteps : range of t the embedding expects (for validation).
     coord_scale_mm : model-space unit in mm (x_model = x_mm / coord_scale_mm).
+    local_blocks : k-NN edge blocks (``LocalBlock``) after the latent write, 0 = none
+        (the v1 architecture). ``from_dict`` reads a config without the key as 0,
+        so v1 checkpoints load as v1.
+    local_k : neighbours per point (the point itself included), model-space distance.
+    local_width : hidden width of the edge MLP.
+    local_rel_scale : relative positions x_j - x_i enter the edge MLP multiplied by
+        this (model units; 20 = 5 mm units at coord_scale_mm 100, the noise left at t ~ 20).
     """
 
     width: int = 112
@@ -82,12 +89,16 @@ class DenoiserConfig:
     time_dim: int = 128
     num_train_timesteps: int = 1000
     coord_scale_mm: float = 100.0
+    local_blocks: int = 2
+    local_k: int = 16
+    local_width: int = 64
+    local_rel_scale: float = 20.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.type in ("int", int):
-                if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                if isinstance(v, bool) or not isinstance(v, int) or v < (0 if f.name == "local_blocks" else 1):
                     raise SpecError(f"DenoiserConfig.{f.name} must be a positive int, got {v!r}")
             else:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -112,7 +123,10 @@ class DenoiserConfig:
         unknown = set(d) - names
         if unknown:
             raise SpecError(f"unknown DenoiserConfig field(s) {sorted(unknown)}")
-        return cls(**dict(d))
+        d = dict(d)
+        if "local_blocks" not in d:  # a v1 config (written before the local block existed)
+            d["local_blocks"] = 0
+        return cls(**d)
 
     @classmethod
     def from_json(cls, text: str) -> "DenoiserConfig":
@@ -234,6 +248,101 @@ class _LatentBlock(nn.Module):
         return lat + g2 * self.mlp(self.norm2(lat) * (1 + s2) + b2)
 
 
+def knn_indices(x: torch.Tensor, k: int, chunk: int = 1024, group: int = 16) -> torch.Tensor:
+    """(B, N, 3) -> (B, N, min(k, N)) long: each point's k nearest points (itself included), exact.
+
+    Distances by ``torch.cdist``, in query chunks of ``chunk`` rows (memory
+    B x chunk x N). A plain ``topk`` over all N columns is most of the cost on a
+    CPU (~19 ms at N = 2,048, one thread), so the columns are split into
+    ``group``-sized groups (column j in group j mod N/group): the k groups with
+    the smallest minimum hold the k nearest points (any point closer than the
+    k-th group minimum lies in a group whose minimum is smaller still), so a
+    ``topk`` over those k * group candidates gives exactly the k nearest
+    (up to ties between equal distances). No gradient flows through the indices.
+    """
+    B, N, _ = x.shape
+    k = min(int(k), N)
+    xq = xd = x.detach()
+    ng = -(-N // group)
+    grouped = ng >= 2 * k
+    if grouped and ng * group != N:  # pad with far-away points, never among the k nearest (k <= N)
+        far = xd.abs().amax() * 4 + 1e3
+        xd = torch.cat([xd, far.expand(B, ng * group - N, 3)], dim=1)
+    out = []
+    for s in range(0, N, chunk):
+        d = torch.cdist(xq[:, s:s + chunk], xd)  # (B, n, N')
+        if not grouped:
+            out.append(d.topk(k, dim=-1, largest=False, sorted=True).indices)
+            continue
+        n = d.shape[1]
+        dg = d.view(B, n, group, ng)  # column r * ng + c -> (r, c)
+        gsel = dg.amin(dim=2).topk(k, dim=-1, largest=False, sorted=False).indices  # (B, n, k) groups c
+        cand = torch.gather(dg, 3, gsel[:, :, None].expand(-1, -1, group, -1)).reshape(B, n, group * k)
+        sel = cand.topk(k, dim=-1, largest=False, sorted=True).indices  # sel = r * k + (position in gsel)
+        out.append(torch.div(sel, k, rounding_mode="floor") * ng + torch.gather(gsel, 2, sel % k))
+    return torch.cat(out, dim=1) if len(out) > 1 else out[0]
+
+
+class LocalBlock(nn.Module):
+    """EdgeConv block (Wang et al. 2019) over a k-NN graph, residual, zero-initialised.
+
+    z : (B, N, W) point features, h = LN(z); x : (B, N, 3) model-space points;
+    idx : (B, N, k) neighbour indices (``knn_indices``). The edge function is
+    one EdgeConv layer, e_ij = LeakyReLU(W1 h_j + W2' h_i + P s (x_j - x_i)),
+    max-pooled over the neighbours j, then a per-point MLP back to W:
+
+        z_i <- z_i + W_out SiLU(W_mid max_j e_ij + b)
+
+    The first layer is applied per point (EdgeConv's trick: V_j = W1 h_j + P s x_j,
+    U_i = W2' h_i - P s x_i, e_ij = LeakyReLU(V_j + U_i)), and because LeakyReLU
+    is increasing, max_j LeakyReLU(V_j + U_i) = LeakyReLU(max_j V_j + U_i): the
+    per-edge cost is one gather and a max (a per-edge linear layer measured
+    ~25 ms a step at 2,048 points x 16 neighbours on one CPU thread, twice
+    the rest of the network). W_out starts at zero, so a model with fresh
+    local blocks computes exactly the function of the same model without them.
+    """
+
+    def __init__(self, width: int, hidden: int, rel_scale: float) -> None:
+        super().__init__()
+        self.rel_scale = float(rel_scale)
+        self.norm = nn.LayerNorm(width)
+        self.nbr = nn.Linear(width, hidden)  # W1 (neighbour term)
+        self.ctr = nn.Linear(width, hidden, bias=False)  # W2' = W2 - W1 (centre term)
+        self.pos = nn.Linear(3, hidden, bias=False)  # P (relative position)
+        self.mid = nn.Linear(hidden, hidden)
+        self.out = nn.Linear(hidden, width)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def edge_features(self, z: torch.Tensor, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """(B, N, hidden): max_j LeakyReLU(e_ij) computed the cheap way (see the class docstring)."""
+        B, N, k = idx.shape
+        h = self.norm(z)
+        px = self.pos(x * self.rel_scale)
+        v = self.nbr(h) + px
+        u = self.ctr(h) - px
+        C = v.shape[-1]
+        flat = (idx + torch.arange(B, device=idx.device).view(B, 1, 1) * N).view(B * N, k)
+        vf = v.reshape(B * N, C)
+        if not (torch.is_grad_enabled() and v.requires_grad):
+            # running maximum over the k neighbour columns: ~4x faster on a CPU than gather-then-amax
+            cols = flat.t().contiguous()
+            vmax = vf.index_select(0, cols[0])
+            for j in range(1, k):
+                torch.maximum(vmax, vf.index_select(0, cols[j]), out=vmax)
+            vmax = vmax.view(B, N, C)
+        else:
+            # Same value; the backward is a scatter over B x N x C (the winners) instead of B x N x k x C.
+            with torch.no_grad():
+                arg = vf.index_select(0, flat.reshape(-1)).view(B * N, k, C).max(dim=1).indices  # (B N, C)
+                src = torch.gather(flat, 1, arg)  # row of vf that wins channel c at point i
+            vmax = vf.gather(0, src).view(B, N, C)
+        return F.leaky_relu(vmax + u, 0.2)
+
+    def forward(self, z: torch.Tensor, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        return z + self.out(F.silu(self.mid(self.edge_features(z, x, idx))))
+
+
 class Denoiser(nn.Module):
     """eps_theta(x_t, t, c) -> (B, N, 3), permutation-equivariant over the N points.
 
@@ -278,6 +387,10 @@ class Denoiser(nn.Module):
         self.write = _CrossAttention(W, L, L, cfg.latent_heads)
         self.point_mlp_norm = nn.LayerNorm(W)
         self.point_mlp = _MLP(W, int(round(W * cfg.point_mlp_ratio)), W)
+        # 6'. Local k-NN edge blocks over the noisy points (none in v1).
+        self.local = nn.ModuleList(
+            LocalBlock(W, cfg.local_width, cfg.local_rel_scale) for _ in range(cfg.local_blocks)
+        )
         # 7. Head, with adaptive LayerNorm on the timestep.
         self.head_norm = nn.LayerNorm(W)  # affine: the CPU kernel with weights is ~2x faster
         self.head_ada = nn.Linear(cfg.time_dim, 2 * W)
@@ -353,6 +466,11 @@ class Denoiser(nn.Module):
         # 6. Points read the latents back; per-point MLP.
         z = z + self.write(z, lat)
         z = z + self.point_mlp(self.point_mlp_norm(z))
+        # 6'. Local blocks: each point sees its k nearest noisy neighbours (one graph for all blocks).
+        if len(self.local):
+            idx = knn_indices(x_t, self.config.local_k)
+            for blk in self.local:
+                z = blk(z, x_t, idx)
         # 7. Formula 7 again, then the head.
         z = self.cond_attn_out(z, tokens)
         shift, scale = self.head_ada(temb)[:, None].chunk(2, dim=-1)
