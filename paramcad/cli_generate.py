@@ -30,7 +30,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     cfg = with_overrides(base, max_steps=args.max_steps, batch_size=args.batch_size, points=args.points,
                          lr=args.lr, seed=args.seed, num_threads=args.threads,
                          time_limit_s=None if args.time_limit is None else args.time_limit * 60.0,
-                         val_every=args.val_every, checkpoint_every=args.checkpoint_every)
+                         val_every=args.val_every, checkpoint_every=args.checkpoint_every,
+                         init_from=args.init_from, warmup_steps=args.warmup_steps)
     r = train(cfg, progress=not args.quiet, allow_changes=frozenset(args.allow_change or ()))
     print(json.dumps({"steps": r.steps, "checkpoint": str(r.checkpoint), "history": str(r.history),
                       "seconds": round(r.seconds, 1), "stopped_early": r.stopped_early}))
@@ -101,6 +102,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--batch-size", type=int)
     s.add_argument("--points", type=int, help="points per cloud per step")
     s.add_argument("--lr", type=float)
+    s.add_argument("--warmup-steps", type=int)
+    s.add_argument("--init-from", metavar="DIR",
+                   help="checkpoint folder whose weights start this run (fine-tuning; ignored on resume)")
     s.add_argument("--seed", type=int)
     s.add_argument("--threads", type=int, help="torch CPU threads per process")
     s.add_argument("--time-limit", type=float, help="minutes; checkpoint and stop after this")

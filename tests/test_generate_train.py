@@ -88,6 +88,64 @@ def test_resume_with_other_settings_or_a_corrupt_state_is_refused(data_dir, tmp_
         train(_cfg(data_dir, out, max_steps=6, lr=5e-4), progress=False)
 
 
+def test_init_from_a_checkpoint_fine_tunes_and_keeps_new_tensors(data_dir, tmp_path):
+    """A v1-style (no local block) run initialises a run with local blocks; then training and resume as usual."""
+    from paramcad.generate.model import Denoiser
+    from paramcad.generate.schedulers import DDPMScheduler
+    from paramcad.generate.train import init_from_checkpoint
+
+    src = train(_cfg(data_dir, tmp_path / "v1", max_steps=3, model=replace(TINY, local_blocks=0)), progress=False)
+    v1 = load_checkpoint(src.checkpoint).model
+    v2cfg = replace(TINY, local_blocks=1, local_k=8)
+    # the copy itself: shared tensors from the checkpoint, new ones untouched, the v1 function
+    m = Denoiser(v2cfg)
+    fresh = {k: v.clone() for k, v in m.state_dict().items()}
+    rec = init_from_checkpoint(m, src.checkpoint, DDPMScheduler())
+    assert rec["new_tensors"] and all(k.startswith("local.") for k in rec["new_tensors"])
+    assert rec["init_steps"] == 3 and rec["loaded_tensors"] == len(v1.state_dict())
+    for k, v in m.state_dict().items():
+        torch.testing.assert_close(v, v1.state_dict()[k] if k in v1.state_dict() else fresh[k], rtol=0, atol=0)
+    x = torch.randn(1, 64, 3)
+    with torch.no_grad():
+        assert torch.equal(m.eval()(x, 10, None), v1(x, 10, None))
+    # a run from it: the init is recorded, the first loss is the fine-tuned model's, and it trains
+    cfg = _cfg(data_dir, tmp_path / "v2", model=v2cfg, init_from=str(src.checkpoint))
+    r = train(cfg, progress=False)
+    hist = json.loads(r.history.read_text())
+    assert hist[0]["step"] == 0 and hist[0]["init_from"] == str(src.checkpoint)
+    assert hist[0]["new_tensors"] == rec["new_tensors"]
+    ck = load_checkpoint(r.checkpoint)
+    assert ck.config == v2cfg and ck.metadata["train_config"]["init_from"] == str(src.checkpoint)
+    assert any(float(v.abs().max()) > 0 for k, v in ck.model.state_dict().items() if k.startswith("local.") and "out" in k)
+    # resume: a stopped init_from run continues from its state exactly as an uninterrupted one
+    first = train(replace(cfg, out=str(tmp_path / "v2b"), time_limit_s=0.0), progress=False)
+    assert first.stopped_early
+    resumed = train(replace(cfg, out=str(tmp_path / "v2b")), progress=False)
+    b = load_checkpoint(resumed.checkpoint)
+    for k, va in ck.model.state_dict().items():
+        torch.testing.assert_close(va, b.model.state_dict()[k], rtol=0, atol=0, msg=k)
+    assert sum("init_from" in h for h in json.loads(resumed.history.read_text())) == 1
+
+
+def test_init_from_a_mismatched_checkpoint_is_refused(data_dir, tmp_path):
+    from paramcad.generate.model import Denoiser
+    from paramcad.generate.schedulers import DDPMScheduler
+    from paramcad.generate.train import init_from_checkpoint
+
+    src = train(_cfg(data_dir, tmp_path / "v1", max_steps=1, model=replace(TINY, local_blocks=1)), progress=False)
+    with pytest.raises(CheckpointError, match="shape"):
+        init_from_checkpoint(Denoiser(replace(TINY, width=24)), src.checkpoint, DDPMScheduler())
+    with pytest.raises(CheckpointError, match="lacks.*local"):  # the checkpoint has tensors the model has not
+        init_from_checkpoint(Denoiser(replace(TINY, local_blocks=0)), src.checkpoint, DDPMScheduler())
+    with pytest.raises(CheckpointError, match="coord_scale_mm"):
+        init_from_checkpoint(Denoiser(replace(TINY, local_blocks=1, coord_scale_mm=50.0)), src.checkpoint,
+                             DDPMScheduler())
+    with pytest.raises(CheckpointError, match="noise schedule"):
+        init_from_checkpoint(Denoiser(replace(TINY, local_blocks=1)), src.checkpoint, DDPMScheduler(beta_end=0.03))
+    with pytest.raises(CheckpointError, match="does not exist"):
+        train(_cfg(data_dir, tmp_path / "x", init_from=str(tmp_path / "nowhere")), progress=False)
+
+
 def test_batch_order_is_a_permutation_per_epoch_and_lr_schedule_shape():
     order = _BatchOrder(5, seed=3)
     epoch0 = order.take(0, 5).tolist()

@@ -52,7 +52,7 @@ import numpy as np
 import torch
 
 from paramcad.errors import DatasetError, SpecError
-from paramcad.generate.checkpoint import CheckpointError, save_checkpoint
+from paramcad.generate.checkpoint import CheckpointError, read_checkpoint_config, save_checkpoint
 from paramcad.generate.conditioning import Condition, normalise_params
 from paramcad.generate.ema import EMA
 from paramcad.generate.losses import denoising_loss
@@ -62,7 +62,7 @@ from paramcad.generate.train_state import STATE_NAME, load_train_state, save_tra
 from paramcad.io.atomic import write_json_atomic
 from paramcad.spec.params import CATEGORIES, normalisation_vector
 
-__all__ = ["TrainConfig", "TrainResult", "TrainData", "load_train_data", "train", "centre_clouds"]
+__all__ = ["TrainConfig", "TrainResult", "TrainData", "load_train_data", "train", "centre_clouds", "init_from_checkpoint"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,10 @@ class TrainConfig:
     log_every : steps averaged into one history row.
     num_threads : torch CPU threads per process (None: leave torch's default).
     time_limit_s : stop (after a checkpoint) once this call has run this long (s).
+    init_from : checkpoint folder (``save_checkpoint``) whose weights start a new run
+        (fine-tuning); tensors the model has and the checkpoint lacks (e.g. the
+        local blocks of a v2 model started from v1) keep their initialisation.
+        Used only when the run has no state yet; a resume continues from its state.
     """
 
     data: str
@@ -122,6 +126,7 @@ class TrainConfig:
     log_every: int = 25
     num_threads: int | None = 1
     time_limit_s: float | None = None
+    init_from: str | None = None
     model: DenoiserConfig = field(default_factory=DenoiserConfig)
 
     def __post_init__(self) -> None:
@@ -141,6 +146,8 @@ class TrainConfig:
         for name in ("p_drop_all", "p_drop_param", "p_drop_category", "p_drop_labels"):
             if not 0 <= getattr(self, name) <= 1:
                 raise SpecError(f"TrainConfig.{name} must be a probability, got {getattr(self, name)!r}")
+        if self.init_from is not None and (not isinstance(self.init_from, str) or not self.init_from):
+            raise SpecError(f"TrainConfig.init_from must be a checkpoint folder path or None, got {self.init_from!r}")
         if not isinstance(self.model, DenoiserConfig):
             raise SpecError(f"TrainConfig.model must be a DenoiserConfig, got {type(self.model).__name__}")
 
@@ -283,6 +290,42 @@ def _cons_loss(x0_hat_mm: torch.Tensor, x0_mm: torch.Tensor, cond: Condition) ->
     return torch.where(keep, d, torch.zeros_like(d)).pow(2).sum(dim=-1)
 
 
+def init_from_checkpoint(model: Denoiser, path: str | Path, scheduler: DDPMScheduler) -> dict[str, Any]:
+    """Copy the weights of the checkpoint folder ``path`` into ``model``; returns a history record.
+
+    Every tensor of the checkpoint must exist in ``model`` with the same shape;
+    tensors only ``model`` has keep their values (listed as ``new_tensors``).
+    The checkpoint's coordinate scale and noise schedule must equal the run's:
+    otherwise the same weights would mean another function. Raises CheckpointError.
+    """
+    from paramcad.generate.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(path)
+    src, dst = ck.model.state_dict(), model.state_dict()
+    where = f"init_from checkpoint {path}"
+    for name in ("coord_scale_mm", "num_train_timesteps"):
+        a, b = getattr(ck.config, name), getattr(model.config, name)
+        if a != b:
+            raise CheckpointError(f"{where} has {name} = {a}, the run's model has {b}")
+    keys = ("num_train_timesteps", "beta_start", "beta_end", "beta_schedule")
+    if {k: ck.scheduler.config.get(k) for k in keys} != {k: scheduler.config.get(k) for k in keys}:
+        raise CheckpointError(f"{where} was trained with the noise schedule {ck.scheduler.config}, "
+                              f"the run uses {scheduler.config}")
+    extra = sorted(k for k in src if k not in dst)
+    if extra:
+        raise CheckpointError(f"{where} holds tensor(s) the run's model lacks: {extra[:5]}")
+    for k, v in src.items():
+        if tuple(v.shape) != tuple(dst[k].shape):
+            raise CheckpointError(f"{where}: tensor {k!r} has shape {tuple(v.shape)}, the run's model "
+                                  f"needs {tuple(dst[k].shape)}")
+    with torch.no_grad():
+        for k, v in src.items():
+            dst[k].copy_(v)
+    return {"init_from": str(path), "init_steps": ck.metadata.get("steps"),
+            "init_sha256": read_checkpoint_config(path)["weights"]["sha256"],
+            "loaded_tensors": len(src), "new_tensors": sorted(k for k in dst if k not in src)}
+
+
 def _dist() -> tuple[int, int]:
     """(rank, world) of this process, joining the process group if launched by torchrun."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -299,6 +342,11 @@ def _check_resume(saved: dict[str, Any], cfg: TrainConfig, state_path: Path,
                   allow: frozenset[str] = frozenset()) -> list[str]:
     """Refuse a resume whose settings differ (beyond ``_RESUMABLE_CHANGES`` and ``allow``); returns the allowed changes."""
     now = cfg.to_dict()
+    if isinstance(saved.get("model"), dict):  # a config written before a DenoiserConfig field existed
+        try:
+            saved = {**saved, "model": DenoiserConfig.from_dict(saved["model"]).to_dict()}
+        except (SpecError, TypeError):
+            pass
     differ = sorted(k for k in now if k not in _RESUMABLE_CHANGES and saved.get(k) != now[k])
     changed = [k for k in differ if k not in allow]
     if changed:
@@ -337,9 +385,12 @@ def train(cfg: TrainConfig, progress: bool = True, allow_changes: frozenset[str]
     torch.manual_seed(cfg.seed)
     model = Denoiser(cfg.model).to(device)
     scheduler = DDPMScheduler()
-    ema = EMA(model, cfg.ema_decay)
+    init_row = None
+    if cfg.init_from is not None and not state_path.exists():
+        init_row = {"step": 0, **init_from_checkpoint(model, cfg.init_from, scheduler)}
+    ema = EMA(model, cfg.ema_decay)  # after init_from: the average starts at the loaded weights
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    step, history = 0, []
+    step, history = 0, ([] if init_row is None else [init_row])
     if state_path.exists():
         st = load_train_state(state_path, model, ema, opt)
         changed = _check_resume(st.config, cfg, state_path, frozenset(allow_changes))
