@@ -29,6 +29,12 @@ parameters, category and labels):
   every step), at 1 and 2 torch threads; training seconds per epoch and the epoch where validation
   stopped improving, from the shipped checkpoint's run history if given.
 
+``paramcad benchmark generate-compare`` (``compare_denoisers``) compares
+checkpoints on the validation split instead: eps-MSE at fixed t and noise,
+the share of sampled points outside the part's bounding box (+ a margin) and
+|g(x) - c| per parameter, each also for the null condition (the v1 -> v2 table
+of docs/generate.md).
+
 Each section's result is written to ``OUT/sections/<name>.json`` as it
 finishes, and skipped on a rerun (resumable). ``OUT/results.json``,
 ``OUT/tables.md`` and ``OUT/controllability.png`` are the outputs.
@@ -44,7 +50,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["register", "run_generate_benchmark"]
+__all__ = ["register", "run_generate_benchmark", "compare_denoisers", "compare_markdown"]
 
 _SPEED_STEPS = (200, 50, 20)
 _SPEED_POINTS = (1000, 2048, 5000, 10000, 25000)
@@ -379,6 +385,102 @@ def _plot(res: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val", n_parts: int = 12,
+                      steps: int = 200, timesteps: tuple[int, ...] = (20, 100, 300), seed: int = 0,
+                      margin_mm: float = 20.0) -> dict[str, Any]:
+    """Checkpoints side by side on ``n_parts`` parts of ``split`` (evenly spaced in id order, so every
+    category appears); one torch thread. Per checkpoint, full condition and null condition:
+
+    * ``mse_t<t>``: eps-MSE at timestep t, the same noise (seed) for every checkpoint;
+    * ``outside``: share of the points of a ``steps``-step DDIM sample (no correction, x0_hat
+      clamped as in ``generate``) outside the part's bounding box grown by ``margin_mm`` (model
+      frame, no re-centring), mean over parts;
+    * ``cd_mm``: mean-L2 Chamfer of the sample (re-centred) to the part's 2,048-point cloud;
+    * ``dev``: mean |g(x) - c| per parameter (g = ``measure_cloud``, c = the B-Rep value);
+    * ``seconds``: wall time of the sampling (2 x n_parts shapes).
+    """
+    import torch
+
+    from paramcad.generate import Condition
+    from paramcad.generate.generator import load_default_model
+    from paramcad.generate.train import load_train_data
+    from paramcad.metrics_torch import chamfer_torch
+    from paramcad.spec.params import PARAMETER_NAMES
+
+    torch.set_num_threads(1)
+    val = load_train_data(data, split)
+    idx = torch.as_tensor(np.unique(np.linspace(0, len(val) - 1, min(n_parts, len(val))).round().astype(int)))
+    cond = val.condition(idx)
+    pts = val.points[idx]  # (P, 2048, 3) mm, bbox-centred
+    truth = val.params[idx].numpy()
+    lo, hi = pts.amin(1, keepdim=True) - margin_mm, pts.amax(1, keepdim=True) + margin_mm
+    res: dict[str, Any] = {"split": split, "parts": [val.ids[i] for i in idx.tolist()], "steps": steps,
+                           "margin_mm": margin_mm, "timesteps": list(timesteps), "models": {}}
+    for name, path in checkpoints.items():
+        ck = load_default_model(path)
+        scale = ck.coord_scale_mm
+        x0 = pts / scale
+        row: dict[str, Any] = {"checkpoint": str(path), "local_blocks": ck.config.local_blocks}
+        for label, c in (("cond", cond), ("null", Condition.null(len(idx)))):
+            r: dict[str, Any] = {}
+            g = torch.Generator().manual_seed(seed + 12345)
+            with torch.no_grad():
+                for t in timesteps:
+                    noise = torch.randn(x0.shape, generator=g)
+                    tt = torch.full((len(idx),), t, dtype=torch.long)
+                    eps = ck.model(ck.scheduler.add_noise(x0, noise, tt), tt, c)
+                    r[f"mse_t{t}"] = float(torch.mean((eps - noise) ** 2))
+            t0 = time.perf_counter()
+            x = torch.as_tensor(_sample(ck, c, steps, seed, correction=False))
+            r["seconds"] = time.perf_counter() - t0
+            out = ((x < lo) | (x > hi)).any(-1).double().mean(1)
+            r["outside"] = float(out.mean())
+            r["outside_per_part"] = [float(v) for v in out]
+            xc = x - (x.amin(1, keepdim=True) + x.amax(1, keepdim=True)) / 2
+            r["cd_mm"] = float(chamfer_torch(xc.float(), pts).mean())
+            dev = np.abs(_measure(x.numpy()) - truth)
+            r["dev"] = {n: float(np.nanmean(dev[:, j])) for j, n in enumerate(PARAMETER_NAMES)}
+            row[label] = r
+        res["models"][name] = row
+    return res
+
+
+def compare_markdown(res: dict[str, Any]) -> str:
+    """The ``compare_denoisers`` result as one Markdown table (a column per checkpoint x condition)."""
+    from paramcad.spec.params import PARAMETER_NAMES
+
+    cols = [(m, c) for m in res["models"] for c in ("cond", "null")]
+    head = "| | " + " | ".join(f"{m} ({'condition' if c == 'cond' else 'null condition'})" for m, c in cols) + " |"
+    lines = [head, "|---" * (len(cols) + 1) + "|"]
+
+    def add(label: str, get: Callable[[dict[str, Any]], float], fmt: str) -> None:
+        lines.append(f"| {label} | " + " | ".join(format(get(res["models"][m][c]), fmt) for m, c in cols) + " |")
+
+    for t in res["timesteps"]:
+        add(f"eps-MSE t = {t}", lambda r, t=t: r[f"mse_t{t}"], ".3f")
+    add(f"points > {res['margin_mm']:g} mm outside the bbox", lambda r: 100 * r["outside"], ".1f")
+    add("CD to the part (mm, centred)", lambda r: r["cd_mm"], ".1f")
+    for n in PARAMETER_NAMES:
+        add(f"abs(g - c) {n}", lambda r, n=n: r["dev"][n], ".4g")
+    add(f"sampling s ({len(res['parts'])} shapes)", lambda r: r["seconds"], ".1f")
+    return "\n".join(lines) + "\n"
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from paramcad.io.atomic import write_json_atomic, write_text_atomic
+
+    cks = dict(item.split("=", 1) for item in args.checkpoint)
+    res = compare_denoisers(cks, args.data, args.split, args.parts, args.steps, seed=args.seed)
+    md = compare_markdown(res)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(out / "compare.json", res)
+        write_text_atomic(out / "compare.md", md)
+    print(md)
+    return 0
+
+
 def _cmd(args: argparse.Namespace) -> int:
     res = run_generate_benchmark(args.data, args.out, args.per_category, args.steps, args.checkpoint, args.run,
                                  args.seed, args.eta_strong or None)
@@ -398,3 +500,13 @@ def register(bsub: argparse._SubParsersAction) -> None:
     s.add_argument("--eta-strong", type=float, default=0.1,
                    help="also sample with this Formula 10 step size (0: skip); the paper's 1e-3 is always run")
     s.set_defaults(func=_cmd)
+    c = bsub.add_parser("generate-compare", help="denoiser checkpoints side by side on the validation split")
+    c.add_argument("--data", required=True, help="dataset directory")
+    c.add_argument("--checkpoint", action="append", required=True, metavar="NAME=DIR",
+                   help="a checkpoint folder and its column name (repeatable)")
+    c.add_argument("--split", default="val")
+    c.add_argument("--parts", type=int, default=12)
+    c.add_argument("--steps", type=int, default=200)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--out", help="folder for compare.json and compare.md")
+    c.set_defaults(func=_cmd_compare)

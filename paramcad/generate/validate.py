@@ -4,7 +4,9 @@
 the first ``val_parts`` parts of the validation split, with the EMA model:
 
 * ``val_mse``: eps-MSE at 8 fixed timesteps with fixed noise (deterministic,
-  comparable across steps);
+  comparable across steps), the mean of ``val_mse_t<t>`` over those 8; and
+  ``val_mse_t20``, ``val_mse_t300`` (the small-t figures of docs/generate.md,
+  not part of the mean);
 * ``val_cd_mm``: DDIM (``val_sample_steps`` steps, no correction) samples for
   the parts' full conditions, mean-L2 Chamfer to the part's 2,048-point cloud,
   mm, after centring both (no ICP), x0_hat clamped as in ``generate``;
@@ -32,6 +34,7 @@ if TYPE_CHECKING:
 __all__ = ["validate", "write_curves"]
 
 _VAL_TIMESTEPS = (10, 50, 100, 200, 400, 600, 800, 990)
+_EXTRA_TIMESTEPS = (20, 300)  # reported per t only, so val_mse stays comparable with older runs
 
 
 @torch.no_grad()
@@ -48,13 +51,14 @@ def validate(model: "Denoiser", val: "TrainData", cfg: "TrainConfig", ddim: DDIM
     x0 = val.points[idx] / scale
     cond = val.condition(idx)
     g = torch.Generator().manual_seed(12345)
-    mse = []
-    for t in _VAL_TIMESTEPS:
+    per_t: dict[int, float] = {}
+    for t in _VAL_TIMESTEPS + _EXTRA_TIMESTEPS:
         noise = torch.randn(x0.shape, generator=g)
         tt = torch.full((n,), t, dtype=torch.long)
         eps = model(ddim.add_noise(x0, noise, tt), tt, cond)
-        mse.append(float(torch.mean((eps - noise) ** 2)))
-    out: dict[str, Any] = {"val_mse": float(np.mean(mse))}
+        per_t[t] = float(torch.mean((eps - noise) ** 2))
+    out: dict[str, Any] = {"val_mse": float(np.mean([per_t[t] for t in _VAL_TIMESTEPS]))}
+    out.update({f"val_mse_t{t}": v for t, v in per_t.items()})
     k = min(n, 6)
     s = sample(model, ddim, cond[slice(0, k)], n_points=x0.shape[1], steps=cfg.val_sample_steps,
                correction=False, generator=torch.Generator().manual_seed(777), clip_x0=CLIP_X0)
