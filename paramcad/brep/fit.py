@@ -375,6 +375,7 @@ def _fit_border(
     n = config.degree_cap + 1
     n_max = max(n, m) + (12 if level == 1 else 4)
     best: tuple[float, CurveFit] | None = None
+    stale = 0
     while True:
         k = max(16, 4 * n)
         s = np.linspace(0.0, 1.0, k + 1)
@@ -390,9 +391,15 @@ def _fit_border(
         sd = np.linspace(0.0, 1.0, 2 * k + 1)
         xd = cf(sd)
         dev = float(np.linalg.norm(xd - onto(xd), axis=1).max())
+        if best is None or dev < 0.95 * best[0]:
+            stale = 0
+        else:
+            stale += 1
         if best is None or dev < best[0]:
             best = (dev, cf)
-        if dev <= limit or n >= n_max:
+        # more poles that do not lower the deviation by 5 % three times in a row
+        # follow noise, not shape (wavy Poisson meshes: up to m + 4 refits per border)
+        if dev <= limit or n >= n_max or stale >= 3:
             return best[1], best[0]
         n += 1
 
