@@ -99,3 +99,52 @@ def test_estimate_normals_on_a_sphere_and_a_crease() -> None:
     assert np.median(var[near]) > 10 * np.median(var[far]) + 1e-6
     c = direction_clusters(np.array([[0, 0, 1.0], [0, 0, -1.0], [0.05, 0, 1.0], [1.0, 0, 0]]), angle_deg=10)
     assert len(c) == 2
+
+
+def _blend_fits(solid, n: int, max_radius: float):
+    from paramcad.primitives import detect_primitives
+    from paramcad.semantics.blends import BlendConfig, detected_blends, fit_blends
+    from paramcad.semantics.primitive_eval import face_radii, sample_faces, truth_surfaces
+
+    _, faces, owner = truth_surfaces(solid)
+    kind, radius = face_radii(faces)
+    pts, nrm, fid = sample_faces(faces, np.arange(len(faces)), n, seed=3)
+    diag = float(np.linalg.norm(np.ptp(pts, axis=0)))
+    thr = 0.006 * diag
+    dets = detect_primitives(pts, nrm, distance_threshold=thr, min_support=0.015 * n, seed=0)
+    fits = fit_blends(pts, nrm, dets, thr, BlendConfig(max_radius=max_radius))
+    return fits, detected_blends(dets, max_radius, thr), fid, kind, radius
+
+
+def test_blend_radii_of_a_filleted_block_and_a_filleted_boss() -> None:
+    """Straight fillets (r = 6 mm, cylinders between two planes) and a boss fillet
+    (r = 3 mm, a torus between a plate and a cylinder): the fitted radii are the
+    B-Rep radii; a chamfered block has no blend."""
+    bd = pytest.importorskip("build123d")
+    from paramcad.semantics.primitive_eval import score_blends
+
+    box = bd.Box(100, 60, 30)
+    filleted = bd.fillet(box.edges().filter_by(bd.Axis.Z), radius=6.0)
+    fits, cyl, fid, kind, radius = _blend_fits(filleted, 16384, 10.0)
+    found = fits + cyl
+    assert found, "no blend on the four rounded vertical edges"
+    sc = score_blends(found, fid, kind, radius, (6.0,), 8)
+    assert sc.n_truth == 4 and sc.n_found >= 3 and sc.n_false == 0, sc
+    assert max(sc.radius_error_mm) < 0.3  # 5 % of r
+
+    plate = bd.Box(120, 120, 10)
+    boss = bd.Pos(0, 0, 15) * bd.Cylinder(15, 20)
+    part = plate + boss
+    ring = part.edges().filter_by(bd.GeomType.CIRCLE).sort_by(bd.Axis.Z)
+    ring = [e for e in ring if abs(e.center().Z - 5.0) < 1e-6]
+    boss_part = bd.fillet(ring, radius=3.0)
+    fits, _, fid, kind, radius = _blend_fits(boss_part, 16384, 12.0)
+    sc = score_blends(fits, fid, kind, radius, (3.0,), 8)
+    assert sc.n_truth == 1 and sc.n_found == 1, (sc, [(f.radius, f.section) for f in fits])
+    revolved = [f for f in fits if f.section == "revolved"]
+    assert revolved and abs(revolved[0].radius - 3.0) < 0.15
+    assert np.allclose(np.abs(revolved[0].axis), [0, 0, 1], atol=1e-3)
+
+    chamfered = bd.chamfer(box.edges().filter_by(bd.Axis.Z), length=6.0)
+    fits, cyl, *_ = _blend_fits(chamfered, 16384, 10.0)
+    assert fits == [] and cyl == []

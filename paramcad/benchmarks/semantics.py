@@ -10,7 +10,9 @@ On the test split (clouds the classifier never saw in training):
   measured ones (MAE), share inside the design bounds, the paper's worked
   examples, and the Figure 2b plot (semantic score vs mapped parameter);
 - primitive detection against the exact B-Rep of family parts at 2,048 and
-  16,384 points (``paramcad.semantics.primitive_eval``).
+  16,384 points (``paramcad.semantics.primitive_eval``), and blend radii fitted
+  from those points (``paramcad.semantics.blends``) against the faces whose
+  radius is a family blend parameter.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ __all__ = ["register", "label_metrics", "consistency", "run_semantics_benchmark"
            "FIGURE7_LABELS"]
 
 # The paper's Figure 7a shows eight frequent labels; ours (the ones it names plus frequent ones).
+BLEND_MIN_POINTS = 8  # a true blend face counts when at least this many of the cloud's points lie on it
+
 FIGURE7_LABELS: tuple[str, ...] = ("symmetrical structure", "streamlined", "modular interface", "surface continuity",
                                    "hollow shell", "rounded corners", "mounting holes", "revolved form")
 
@@ -76,12 +80,14 @@ def _md(headers: list[str], rows: list[list[Any]]) -> str:
 
 
 def primitive_table(parts_per_family: int = 3, counts: tuple[int, ...] = (2048, 16384), seed: int = 7000) -> dict[str, Any]:
-    """Detection scores summed over family parts built from seeds outside the dataset."""
+    """Detection and blend-radius scores summed over family parts built from seeds outside the dataset."""
     from generators import FAMILIES
     from paramcad.parts import make_part
     from paramcad.primitives import detect_primitives
+    from paramcad.semantics.blends import BlendConfig, detected_blends, fit_blends
     from paramcad.semantics.features import FeatureConfig
-    from paramcad.semantics.primitive_eval import sample_faces, score_detections, truth_surfaces
+    from paramcad.semantics.primitive_eval import (blend_values, face_radii, sample_faces, score_blends,
+                                                   score_detections, truth_surfaces)
 
     fc = FeatureConfig()
     acc: dict[int, dict[str, list[float]]] = {n: {} for n in counts}
@@ -89,35 +95,60 @@ def primitive_table(parts_per_family: int = 3, counts: tuple[int, ...] = (2048, 
         for k in range(parts_per_family):
             part = make_part(fam, seed + k)
             surfaces, faces, owner = truth_surfaces(part.solid)
+            fkind, frad = face_radii(faces)
+            values = blend_values(part.params)
+            length = float(part.measurement.length)
             for n in counts:
                 pts, nrm, sid = sample_faces(faces, owner, n, seed=k)
+                fid = sample_faces(faces, np.arange(len(faces)), n, seed=k)[2]  # same points, face ids
                 diag = float(np.linalg.norm(np.ptp(pts, axis=0)))
+                thr = fc.distance * diag
                 t0 = time.perf_counter()
-                dets = detect_primitives(pts, nrm, distance_threshold=fc.distance * diag,
+                dets = detect_primitives(pts, nrm, distance_threshold=thr,
                                          min_support=fc.min_support * n, max_models=fc.max_models, seed=0)
-                dt = time.perf_counter() - t0
-                sc = score_detections(dets, surfaces, sid, pts, fc.min_support * n, float(part.measurement.length))
+                t1 = time.perf_counter()
+                blends = (fit_blends(pts, nrm, dets, thr, BlendConfig(max_radius=fc.small_cylinder * length))
+                          + detected_blends(dets, fc.small_cylinder * length, thr))
+                t2 = time.perf_counter()
+                sc = score_detections(dets, surfaces, sid, pts, fc.min_support * n, length)
+                bs = score_blends(blends, fid, fkind, frad, values, BLEND_MIN_POINTS)
                 a = acc[n]
                 for key in ("n_truth", "n_found", "n_detected", "n_false"):
                     a.setdefault(key, []).append(getattr(sc, key))
                 for key in ("plane_normal_deg", "cylinder_axis_deg", "cylinder_radius_mm", "hole_centre_mm",
                             "hole_radius_mm"):
                     a.setdefault(key, []).extend(getattr(sc, key))
-                a.setdefault("seconds", []).append(dt)
-    rows = []
-    for n, a in acc.items():
-        def stat(key: str) -> str:
-            v = np.asarray(a.get(key, []))
-            return "–" if len(v) == 0 else f"{np.median(v):.3f} / {np.percentile(v, 90):.3f} ({len(v)})"
+                for key in ("n_truth", "n_found", "n_fitted", "n_false", "n_g2"):
+                    a.setdefault("blend_" + key, []).append(getattr(bs, key))
+                a.setdefault("blend_error_mm", []).extend(bs.radius_error_mm)
+                a.setdefault("blend_relative", []).extend(
+                    float(e / r) for e, r in zip(bs.radius_error_mm, bs.true_radius_mm))
+                a.setdefault("blend_g2_relative", []).extend(bs.g2_relative)
+                a.setdefault("seconds", []).append(t1 - t0)
+                a.setdefault("blend_seconds", []).append(t2 - t1)
 
-        rows.append([n, sum(a["n_truth"]), f"{sum(a['n_found']) / max(sum(a['n_truth']), 1):.3f}",
-                     f"{sum(a['n_false']) / max(sum(a['n_detected']), 1):.3f}", stat("plane_normal_deg"),
-                     stat("cylinder_axis_deg"), stat("cylinder_radius_mm"), stat("hole_centre_mm"),
-                     stat("hole_radius_mm"), f"{np.mean(a['seconds']):.2f}"])
+    def stat(a: dict[str, list[float]], key: str) -> str:
+        v = np.asarray(a.get(key, []))
+        return "–" if len(v) == 0 else f"{np.median(v):.3f} / {np.percentile(v, 90):.3f} ({len(v)})"
+
+    def share(a: dict[str, list[float]], num: str, den: str) -> str:
+        return f"{sum(a[num]) / max(sum(a[den]), 1):.3f}"
+
+    rows, brows = [], []
+    for n, a in acc.items():
+        rows.append([n, sum(a["n_truth"]), share(a, "n_found", "n_truth"), share(a, "n_false", "n_detected"),
+                     stat(a, "plane_normal_deg"), stat(a, "cylinder_axis_deg"), stat(a, "cylinder_radius_mm"),
+                     stat(a, "hole_centre_mm"), stat(a, "hole_radius_mm"), f"{np.mean(a['seconds']):.2f}"])
+        brows.append([n, int(sum(a["blend_n_truth"])), share(a, "blend_n_found", "blend_n_truth"),
+                      int(sum(a["blend_n_fitted"])), share(a, "blend_n_false", "blend_n_fitted"),
+                      stat(a, "blend_error_mm"), stat(a, "blend_relative"),
+                      f"{int(sum(a['blend_n_g2']))}: {stat(a, 'blend_g2_relative')}", f"{np.mean(a['blend_seconds']):.2f}"])
     md = _md(["points", "true primitives", "found", "false share of detections", "plane normal ° (median / P90 (n))",
               "cylinder axis °", "cylinder radius mm", "hole/boss centre mm", "hole/boss radius mm", "s / cloud"], rows)
+    bmd = _md(["points", "true blend faces", "found", "fits", "false share of fits", "radius error mm (median / P90 (n))",
+               "relative radius error", "fits on G2 blends: relative to nominal", "s / cloud"], brows)
     return {"raw": {n: {k: list(map(float, v)) for k, v in a.items()} for n, a in acc.items()}, "markdown": md,
-            "parts": parts_per_family * len(FAMILIES)}
+            "blend_markdown": bmd, "parts": parts_per_family * len(FAMILIES)}
 
 
 def _figure2b(probs: np.ndarray, params: np.ndarray, out: Path) -> Path:
@@ -205,6 +236,10 @@ def run_semantics_benchmark(data: str | Path, out: str | Path, split: str = "tes
         prim = primitive_table(primitive_parts)
         sections.append(f"Primitive detection on {prim['parts']} family parts (seeds outside the dataset), "
                         f"exact B-Rep truth:\n\n" + prim["markdown"])
+        sections.append("Blend (fillet) radii on the same parts: circle fits of the section between two detected "
+                        "primitives and detected cylinders tangent to two planes (``paramcad.semantics.blends``), "
+                        f"against the B-Rep faces whose radius is a blend parameter (>= {BLEND_MIN_POINTS} points):"
+                        "\n\n" + prim["blend_markdown"])
     md = "\n\n".join(sections) + "\n"
     result = {"split": split, "parts": len(recs), "metrics": m, "consistency_mean": float(cons.mean()),
               "mapping_mae": dict(zip(PARAMETER_NAMES, map(float, mae))),

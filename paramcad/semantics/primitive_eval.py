@@ -24,7 +24,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TruthSurface", "PrimitiveScore", "truth_surfaces", "sample_faces", "score_detections"]
+__all__ = ["TruthSurface", "PrimitiveScore", "truth_surfaces", "sample_faces", "score_detections",
+           "BLEND_PARAMETERS", "blend_values", "face_radii", "BlendScore", "score_blends"]
+
+# Family parameters that are blend radii (mm): fillets, rounded corners, bends, profile arcs.
+BLEND_PARAMETERS: tuple[str, ...] = ("corner_radius", "top_fillet", "rear_edge_radius", "flange_fillet", "top_blend",
+                                     "boss_blend", "bend_radius", "plate_corner_radius", "boss_fillet", "crown_blend",
+                                     "shoulder_blend", "recess_blend")
+_WALL_PARAMETERS: tuple[str, ...] = ("wall", "thickness")
 
 
 @dataclass(frozen=True)
@@ -173,3 +180,96 @@ def score_detections(detections: list[Any], surfaces: list[TruthSurface], point_
     return PrimitiveScore(len(detectable), len(found & detectable), len(detections), n_false,
                           out.plane_normal_deg, out.cylinder_axis_deg, out.cylinder_radius_mm,
                           out.hole_centre_mm, out.hole_radius_mm)
+
+
+def blend_values(params: Any) -> tuple[float, ...]:
+    """The blend radii (mm) a family part's faces can have: every ``BLEND_PARAMETERS`` value r > 0
+    and its offsets r - w, r + w by the wall (``wall`` or ``thickness``): the inner and outer sides
+    of a filleted shell or a bent sheet."""
+    vals = [float(getattr(params, n)) for n in BLEND_PARAMETERS if hasattr(params, n)]
+    walls = [float(getattr(params, n)) for n in _WALL_PARAMETERS if hasattr(params, n)]
+    out = {round(v + s * w, 6) for v in vals if v > 0 for w in (walls or [0.0]) for s in (-1, 0, 1)}
+    return tuple(sorted(v for v in out if v > 1e-6))
+
+
+def face_radii(faces: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Per face: kind (F,) int and radius (F,) mm.
+
+    kind: 0 other, 1 cylinder, 2 torus, 3 revolved circular arc, 4 extruded circular
+    arc (radius: cylinder radius, torus minor radius, the arc's radius), 5 revolved or
+    extruded other profile (the G2 blends of the generators: no constant radius, 0)."""
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.GeomAbs import (GeomAbs_Circle, GeomAbs_Cylinder, GeomAbs_SurfaceOfExtrusion,
+                             GeomAbs_SurfaceOfRevolution, GeomAbs_Torus)
+
+    kind = np.zeros(len(faces), dtype=np.int64)
+    radius = np.zeros(len(faces))
+    for i, fm in enumerate(faces):
+        s = BRepAdaptor_Surface(fm.face)
+        t = s.GetType()
+        if t == GeomAbs_Cylinder:
+            kind[i], radius[i] = 1, float(s.Cylinder().Radius())
+        elif t == GeomAbs_Torus:
+            kind[i], radius[i] = 2, float(s.Torus().MinorRadius())
+        elif t in (GeomAbs_SurfaceOfRevolution, GeomAbs_SurfaceOfExtrusion):
+            c = s.BasisCurve()
+            if c.GetType() == GeomAbs_Circle:
+                kind[i] = 3 if t == GeomAbs_SurfaceOfRevolution else 4
+                radius[i] = float(c.Circle().Radius())
+            else:
+                kind[i] = 5
+    return kind, radius
+
+
+@dataclass(frozen=True)
+class BlendScore:
+    """Blend fits of one part.
+
+    n_truth : true blend faces with >= min_points samples; n_found : those matched;
+    n_fitted : fits; n_false : fits on no blend face; n_g2 : fits on G2 blend faces
+    (kind 5 of ``face_radii``: no constant radius, scored against the nearest nominal
+    value in ``g2_relative``). Per true positive: radius error (mm), true radius (mm),
+    face kind.
+    """
+
+    n_truth: int
+    n_found: int
+    n_fitted: int
+    n_false: int
+    n_g2: int = 0
+    radius_error_mm: list[float] = field(default_factory=list)
+    true_radius_mm: list[float] = field(default_factory=list)
+    face_kind: list[int] = field(default_factory=list)
+    g2_relative: list[float] = field(default_factory=list)
+
+
+def score_blends(blends: list[Any], point_face: np.ndarray, kind: np.ndarray, radius: np.ndarray,
+                 values: tuple[float, ...], min_points: int, tol: float = 1e-3) -> BlendScore:
+    """Match blend fits to true blend faces by inlier majority.
+
+    A true blend face: a face of kind 1-4 (``face_radii``) whose radius is one of
+    ``values`` (``blend_values``, within ``tol`` mm). A fit is a true positive when the
+    face holding most of its inliers is a true blend face and holds at least half of them.
+    """
+    is_blend = (kind >= 1) & (kind <= 4) & np.array([any(abs(r - v) <= tol for v in values) for r in radius],
+                                                      dtype=bool)
+    counts = np.bincount(point_face, minlength=len(kind))
+    truth = {int(f) for f in np.flatnonzero(is_blend & (counts >= min_points))}
+    found: set[int] = set()
+    err, true_r, fk, g2 = [], [], [], []
+    n_false = n_g2 = 0
+    for b in blends:
+        own = point_face[b.inliers]
+        f = int(np.bincount(own).argmax())
+        if (own == f).sum() >= 0.5 * len(b.inliers) and kind[f] == 5 and values:
+            n_g2 += 1
+            g2.append(min(abs(b.radius - v) / v for v in values))
+            continue
+        if not is_blend[f] or (own == f).sum() < 0.5 * len(b.inliers):
+            n_false += 1
+            continue
+        found.add(f)
+        err.append(abs(float(b.radius) - float(radius[f])))
+        true_r.append(float(radius[f]))
+        fk.append(int(kind[f]))
+    return BlendScore(len(truth), len(found & truth), len(blends), n_false, n_g2, err, true_r, fk, g2)
