@@ -9,6 +9,8 @@ test_generate_schedulers.py).
 import importlib.util
 import math
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -54,8 +56,8 @@ class GaussianEps:
         return math.sqrt(1 - ab) * (x - math.sqrt(ab) * self.mu) / (ab * self.sd**2 + 1 - ab)
 
 
-def _tiny(seed=0):
-    m = Denoiser(TINY)
+def _tiny(seed=0, **kw):
+    m = Denoiser(replace(TINY, **kw))
     g = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         for p in m.parameters():
@@ -118,8 +120,10 @@ def test_inversion_round_trip_with_small_network(iters, max_err):
     """x0 -> ddim_invert -> sample returns x0: with 3 fixed-point iterations a step, max error
     < 1e-3 (measured ~1e-4 for data of std 0.5, 100 steps). Plain inversion (eps taken at the
     lower level) is only as good as the network is smooth: on this random-weight network it
-    measured RMS 0.16-0.39, and is only checked to be much worse."""
-    m = _tiny()
+    measured RMS 0.16-0.39, and is only checked to be much worse. The network has no local
+    blocks: their k-NN graph makes eps_theta jump where a neighbour set changes, and on random
+    weights the fixed point does not converge (max error ~50 units measured; docs/generate.md)."""
+    m = _tiny(local_blocks=0)
     s = DDIMScheduler()
     c = _cond()
     x0 = 0.5 * torch.randn(2, 128, 3, generator=torch.Generator().manual_seed(2))

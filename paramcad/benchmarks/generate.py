@@ -397,7 +397,11 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
       frame, no re-centring), mean over parts;
     * ``cd_mm``: mean-L2 Chamfer of the sample (re-centred) to the part's 2,048-point cloud;
     * ``dev``: mean |g(x) - c| per parameter (g = ``measure_cloud``, c = the B-Rep value);
-    * ``seconds``: wall time of the sampling (2 x n_parts shapes).
+    * ``seconds``: wall time of the sampling (n_parts shapes).
+
+    ``res["oracle"]["mse_t<t>"]`` is the eps-MSE of the Bayes-optimal denoiser that knows each part
+    (``_oracle_eps``), with the same noise: the floor no network can beat. At small t it is
+    ~2/3, not 0: the noise along the surface cannot be told from the surface itself.
     """
     import torch
 
@@ -415,10 +419,16 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
     truth = val.params[idx].numpy()
     lo, hi = pts.amin(1, keepdim=True) - margin_mm, pts.amax(1, keepdim=True) + margin_mm
     res: dict[str, Any] = {"split": split, "parts": [val.ids[i] for i in idx.tolist()], "steps": steps,
-                           "margin_mm": margin_mm, "timesteps": list(timesteps), "models": {}}
+                           "margin_mm": margin_mm, "timesteps": list(timesteps), "models": {}, "oracle": {}}
     for name, path in checkpoints.items():
         ck = load_default_model(path)
         scale = ck.coord_scale_mm
+        if not res["oracle"]:
+            g = torch.Generator().manual_seed(seed + 12345)
+            for t in timesteps:  # the same noise draws as the models' conditioned eps-MSE below
+                noise = torch.randn(pts.shape, generator=g)
+                eps = _oracle_eps(val.dense[idx] / scale, pts / scale, noise, float(ck.scheduler.alphas_cumprod[t]))
+                res["oracle"][f"mse_t{t}"] = float(torch.mean((eps - noise) ** 2))
         x0 = pts / scale
         row: dict[str, Any] = {"checkpoint": str(path), "local_blocks": ck.config.local_blocks}
         for label, c in (("cond", cond), ("null", Condition.null(len(idx)))):
@@ -430,6 +440,7 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
                     tt = torch.full((len(idx),), t, dtype=torch.long)
                     eps = ck.model(ck.scheduler.add_noise(x0, noise, tt), tt, c)
                     r[f"mse_t{t}"] = float(torch.mean((eps - noise) ** 2))
+            _sample(ck, c[slice(0, 1)], 1, seed, correction=False)  # warm-up (lazy imports, thread pool)
             t0 = time.perf_counter()
             x = torch.as_tensor(_sample(ck, c, steps, seed, correction=False))
             r["seconds"] = time.perf_counter() - t0
@@ -445,6 +456,25 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
     return res
 
 
+def _oracle_eps(dense: Any, x0: Any, noise: Any, abar: float, chunk: int = 256) -> Any:
+    """E[eps | x_t] when x_0 is a uniform point of the part's dense cloud: (P, N, 3).
+
+    dense : (P, M, 3) the part's dense cloud; x0, noise : (P, N, 3); x_t = sqrt(abar) x0 + sqrt(1 - abar) noise.
+    Posterior weights over the M dense points, softmax(-|x_t - sqrt(abar) y_j|^2 / (2 (1 - abar))).
+    """
+    import torch
+
+    a, s = abar ** 0.5, (1.0 - abar) ** 0.5
+    xt = a * x0 + s * noise
+    y = a * dense.double()
+    out = torch.empty_like(xt)
+    for i in range(0, xt.shape[1], chunk):
+        q = xt[:, i:i + chunk].double()
+        w = torch.softmax(-torch.cdist(q, y).square() / (2 * s * s), dim=-1)  # (P, n, M)
+        out[:, i:i + chunk] = ((q - w @ y) / s).to(out.dtype)
+    return out
+
+
 def compare_markdown(res: dict[str, Any]) -> str:
     """The ``compare_denoisers`` result as one Markdown table (a column per checkpoint x condition)."""
     from paramcad.spec.params import PARAMETER_NAMES
@@ -458,6 +488,10 @@ def compare_markdown(res: dict[str, Any]) -> str:
 
     for t in res["timesteps"]:
         add(f"eps-MSE t = {t}", lambda r, t=t: r[f"mse_t{t}"], ".3f")
+    if res.get("oracle"):
+        lines.append("| eps-MSE floor (oracle that knows the part) t = " + ", ".join(str(t) for t in res["timesteps"])
+                     + " | " + ", ".join(f"{res['oracle'][f'mse_t{t}']:.3f}" for t in res["timesteps"])
+                     + " |" + " |" * (len(cols) - 1))
     add(f"points > {res['margin_mm']:g} mm outside the bbox", lambda r: 100 * r["outside"], ".1f")
     add("CD to the part (mm, centred)", lambda r: r["cd_mm"], ".1f")
     for n in PARAMETER_NAMES:
@@ -478,6 +512,55 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         write_json_atomic(out / "compare.json", res)
         write_text_atomic(out / "compare.md", md)
     print(md)
+    return 0
+
+
+def step_timing(points: int = 2048, threads: tuple[int, ...] = (1, 2), repeats: int = 30,
+                local: tuple[tuple[int, int, int], ...] = ((0, 16, 64), (1, 16, 64), (2, 16, 64), (2, 8, 64),
+                                                           (2, 16, 32))) -> list[dict[str, Any]]:
+    """Milliseconds of one denoiser call (batch 1, ``points`` points, no grad; median and first quartile of
+    ``repeats``) for each (local_blocks, local_k, local_width), and of ``knn_indices`` alone, per thread count.
+    Random weights (the cost does not depend on them); a timing, not a test."""
+    import torch
+
+    from paramcad.generate.model import Denoiser, DenoiserConfig, knn_indices
+
+    def ms(fn: Callable[[], Any]) -> tuple[float, float]:
+        for _ in range(3):
+            fn()
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        return float(np.median(ts) * 1e3), float(np.quantile(ts, 0.25) * 1e3)
+
+    x = torch.randn(1, points, 3, generator=torch.Generator().manual_seed(0)) * 0.5
+    rows = []
+    before = torch.get_num_threads()
+    try:
+        for th in threads:
+            torch.set_num_threads(th)
+            with torch.no_grad():
+                for k in sorted({k for _, k, _ in local}):
+                    med, q1 = ms(lambda k=k: knn_indices(x, k))
+                    rows.append({"what": f"knn_indices k={k}", "threads": th, "ms": med, "ms_q25": q1})
+                for nb, k, w in local:
+                    m = Denoiser(DenoiserConfig(local_blocks=nb, local_k=k, local_width=w)).eval()
+                    med, q1 = ms(lambda m=m: m(x, 20))
+                    rows.append({"what": f"denoiser local_blocks={nb} k={k} width={w}", "threads": th,
+                                 "ms": med, "ms_q25": q1})
+    finally:
+        torch.set_num_threads(before)
+    return rows
+
+
+def _cmd_step(args: argparse.Namespace) -> int:
+    rows = step_timing(args.points, tuple(args.threads), args.repeats)
+    print(f"| what ({args.points} points, batch 1) | threads | median ms | first quartile ms |")
+    print("|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['what']} | {r['threads']} | {r['ms']:.1f} | {r['ms_q25']:.1f} |")
     return 0
 
 
@@ -510,3 +593,8 @@ def register(bsub: argparse._SubParsersAction) -> None:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", help="folder for compare.json and compare.md")
     c.set_defaults(func=_cmd_compare)
+    t = bsub.add_parser("generate-step", help="milliseconds of one denoiser call, with and without local blocks")
+    t.add_argument("--points", type=int, default=2048)
+    t.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    t.add_argument("--repeats", type=int, default=30)
+    t.set_defaults(func=_cmd_step)
