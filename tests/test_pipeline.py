@@ -365,7 +365,8 @@ def test_summary_shares_and_table():
     from paramcad.benchmarks.reconstruct import markdown, summarise
 
     ok = dict(watertight=True, valid_solid=True, gmsh_ok=True, n_patches=120, hausdorff=0.04, hausdorff_ok=True,
-              to_truth={"mean": 0.1, "max": 0.5}, floor_chamfer=1.0, seconds={"mesh": 2.0, "brep": 6.0})
+              to_truth={"mean": 0.1, "max": 0.5}, floor_chamfer=1.0, seconds={"mesh": 2.0, "brep": 6.0},
+              normal_sign_ok=0.9, mesh_genus=0.0, mesh_to_truth={"mean": 0.2, "max": 0.9})
     recs = [_rec("a", 2048, **ok), _rec("a", 2048, stage_failed="mesh", seconds={"mesh": 1.0}),
             _rec("a", 2048, **{**ok, "hausdorff": 0.2, "hausdorff_ok": False, "n_patches": 300}),
             _rec("b", 2048, stage_failed="timeout"), _rec("a", 25000, **ok)]
@@ -374,6 +375,7 @@ def test_summary_shares_and_table():
     assert a["parts"] == 3 and a["watertight"] == pytest.approx(2 / 3) and a["hausdorff_ok"] == pytest.approx(1 / 3)
     assert a["patches_median"] == 210 and a["patches_max"] == 300 and a["s_total"] == 8.0
     assert a["failures"] == "mesh 1"
+    assert a["normals_ok"] == 0.9 and a["genus_median"] == 0.0 and a["mesh_truth_mean"] == 0.2
     every = rows[("all", 2048)]
     assert every["parts"] == 4 and every["valid_solid"] == 0.5 and every["failures"] == "mesh 1, timeout 1"
     assert rows[("all", 25000)]["parts"] == 1

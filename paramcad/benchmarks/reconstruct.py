@@ -9,7 +9,9 @@ runs in a child process with a wall-clock limit and writes its own JSON
 (atomically), so a rerun skips what is done and a hung or crashed case is
 recorded, not lost.
 
-Per case: watertight (the reconstruct stage's checks all pass), valid closed
+Per case: the share of estimated normals on the true side, the mesh's genus
+(handles; the families have few) and its one-sided distance to the true
+surface, watertight (the reconstruct stage's checks all pass), valid closed
 solid (BRepCheck valid, one solid, closed, no free edges), Hausdorff(B-Rep,
 mesh) <= 0.05 mm, patch counts, the one-sided distance from the B-Rep to the
 family's true surface (samples on the B-Rep tessellation -> exact distance to
@@ -108,14 +110,21 @@ def gmsh_imports_volume(step_path: str | Path) -> bool:
         gmsh.finalize()
 
 
-def _truth_distance(brep_solid: Any, gt_v: np.ndarray, gt_f: np.ndarray, seed: int) -> dict[str, float]:
+def _surface_distance(v: np.ndarray, f: np.ndarray, gt_v: np.ndarray, gt_f: np.ndarray, seed: int
+                      ) -> dict[str, float]:
+    """One-sided distance stats, mm: TRUTH_SAMPLES points on (v, f) to the true tessellation."""
     from paramcad.metrics import distance_stats, point_to_surface
-    from paramcad.sampling import sample_surface, tessellate
+    from paramcad.sampling import sample_surface
+
+    pts, _, _ = sample_surface(v, f, TRUTH_SAMPLES, np.random.default_rng(seed))
+    return {k: float(x) for k, x in distance_stats(point_to_surface(pts, gt_v, gt_f)).items()}
+
+
+def _truth_distance(brep_solid: Any, gt_v: np.ndarray, gt_f: np.ndarray, seed: int) -> dict[str, float]:
+    from paramcad.sampling import tessellate
 
     bv, bf = tessellate(brep_solid, deflection=B_REP_DEFLECTION)
-    pts, _, _ = sample_surface(bv, bf, TRUTH_SAMPLES, np.random.default_rng(seed))
-    d = point_to_surface(pts, gt_v, gt_f)
-    return {k: float(v) for k, v in distance_stats(d).items()}
+    return _surface_distance(bv, bf, gt_v, gt_f, seed)
 
 
 def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_normals: bool = False,
@@ -141,6 +150,12 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     pts, nrm, _ = sample_surface(gt_v, gt_f, n_points, np.random.default_rng(seed))
     rec["floor_chamfer"] = sampling_floor_mesh(gt_v, gt_f, n_points, trials=3, seed=seed)[0]
     sec["ground_truth"] = time.perf_counter() - t
+    if not given_normals:  # share of estimated normals on the true side (the mesh stage repeats this)
+        from paramcad.reconstruct import estimate_normals
+
+        est, info = estimate_normals(pts)
+        rec["normal_sign_ok"] = float(np.mean(np.einsum("ij,ij->i", est, nrm) > 0))
+        rec["normal_orientation"] = info.get("method", "mst")
     t = time.perf_counter()
     try:
         mesh = reconstruct_mesh(pts, normals=nrm if given_normals else None)
@@ -151,6 +166,8 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     sec["mesh"] = time.perf_counter() - t
     rec["watertight"] = not mesh.report["checks"]["failed"]
     rec["mesh_faces"] = int(len(mesh.faces))
+    rec["mesh_genus"] = (2 - int(mesh.report["checks"]["euler"])) / 2  # one component: handles
+    rec["mesh_to_truth"] = _surface_distance(mesh.vertices, mesh.faces, gt_v, gt_f, seed)
     if partial is not None:
         from paramcad.io.atomic import write_json_atomic
 
@@ -302,6 +319,9 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "to_truth_mean": _median(r["to_truth"]["mean"] for r in done if "to_truth" in r),
             "to_truth_max": _median(r["to_truth"]["max"] for r in done if "to_truth" in r),
             "floor_chamfer": _median(r.get("floor_chamfer") for r in recs),
+            "normals_ok": _median(r.get("normal_sign_ok") for r in recs),
+            "genus_median": _median(r.get("mesh_genus") for r in recs),
+            "mesh_truth_mean": _median(r["mesh_to_truth"]["mean"] for r in recs if "mesh_to_truth" in r),
             "s_mesh": _median(r["seconds"].get("mesh") for r in recs),
             "s_brep": _median(r["seconds"].get("brep") for r in done),
             "s_total": _median(total),
@@ -318,8 +338,9 @@ def markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     """The results table (Markdown)."""
     head = ("| family | points | parts | watertight | valid closed solid | Hausdorff ≤ 0.05 | gmsh import | "
             "patches median / max | Hausdorff median mm | B-Rep→truth mean / max mm (median) | "
-            "Chamfer floor mm | s mesh / B-Rep / total (median) | failed at |")
-    lines = [head, "|" + "---|" * 13]
+            "Chamfer floor mm | normal signs right (median) | mesh genus (median) | mesh→truth mean mm (median) | "
+            "s mesh / B-Rep / total (median) | failed at |")
+    lines = [head, "|" + "---|" * 16]
     for r in rows:
         pct = lambda k: _f(100 * r[k], ".0f") + "%"  # noqa: E731
         lines.append(
@@ -327,6 +348,7 @@ def markdown(rows: Sequence[Mapping[str, Any]]) -> str:
             f"{pct('hausdorff_ok')} | {pct('gmsh_ok')} | {_f(r['patches_median'], '.0f')} / "
             f"{_f(r['patches_max'], '.0f')} | {_f(r['hausdorff_median'], '.3f')} | "
             f"{_f(r['to_truth_mean'], '.3f')} / {_f(r['to_truth_max'], '.3f')} | {_f(r['floor_chamfer'], '.2f')} | "
+            f"{_f(r['normals_ok'], '.3f')} | {_f(r['genus_median'], '.1f')} | {_f(r['mesh_truth_mean'], '.3f')} | "
             f"{_f(r['s_mesh'], '.1f')} / {_f(r['s_brep'], '.1f')} / {_f(r['s_total'], '.1f')} | {r['failures']} |")
     return "\n".join(lines) + "\n"
 
