@@ -170,25 +170,29 @@ def _tangent_circle(xy: np.ndarray, nu: np.ndarray, nn: np.ndarray, off: np.ndar
     return c0 + r * dc, r, float(np.sqrt(np.mean(res * res))), good
 
 
-def _arc_share(xy: np.ndarray, nu: np.ndarray, centre: np.ndarray, nn: np.ndarray, cfg: BlendConfig) -> float:
-    """Share of the blend's turn (the angle between the two traces' normals) that the points cover.
+def _arc_share(xy: np.ndarray, nu: np.ndarray, centre: np.ndarray, nn: np.ndarray, off: np.ndarray,
+               cfg: BlendConfig) -> float:
+    """Share of the blend's arc (between its tangent points on the two lines) that the points cover.
 
+    xy, nu : (k, 2) section coordinates and normals; the lines nn[i] . x = off[i].
     Only points whose normal agrees with the circle's radial direction (within
     ``cfg.normal_deg``, sign free) count: a chamfer or a cone between the two
     faces has one normal throughout and covers nothing.
     """
+    feet = [centre - (float(nn[i] @ centre) - off[i]) * nn[i] for i in range(2)]
+    ends = [(f - centre) / max(float(np.linalg.norm(f - centre)), 1e-300) for f in feet]
+    arc = float(np.arccos(np.clip(ends[0] @ ends[1], -1.0, 1.0)))
     v = xy - centre
     u = v / np.maximum(np.linalg.norm(v, axis=1), 1e-300)[:, None]
     w = nu / np.maximum(np.linalg.norm(nu, axis=1), 1e-300)[:, None]
     ok = np.abs((u * w).sum(axis=1)) >= np.cos(np.radians(cfg.normal_deg))
-    if ok.sum() < 2:
+    if ok.sum() < 2 or arc <= 0:
         return 0.0
-    mid = u[ok].mean(axis=0)
+    mid = ends[0] + ends[1]
     ref = np.arctan2(mid[1], mid[0])
     ang = np.angle(np.exp(1j * (np.arctan2(u[ok, 1], u[ok, 0]) - ref)))
-    turn = float(np.arccos(np.clip(abs(float(nn[0] @ nn[1])), -1.0, 1.0)))
-    turn = max(turn, np.pi - turn) if abs(float(nn[0] @ nn[1])) < 1e-9 else turn
-    return float((ang.max() - ang.min()) / max(turn, 1e-9))
+    ang = np.clip(ang, -arc / 2, arc / 2)  # points beyond the tangent points add nothing
+    return float((ang.max() - ang.min()) / arc)
 
 
 def fit_blends(
@@ -261,7 +265,7 @@ def fit_blends(
         centre, r, rms, used = fit
         if used.sum() < config.min_points or rms > min(distance_threshold, config.max_rms * r):
             continue
-        if _arc_share(xy[used], nu[used], centre, nn, config) < config.min_arc:
+        if _arc_share(xy[used], nu[used], centre, nn, off, config) < config.min_arc:
             continue
         pt = o + centre[0] * e1 + centre[1] * e2 if kind == "straight" else o + centre[1] * ax
         out.append(Blend(r, (a, b), kind, ax, pt, np.sort(sel[used]), rms))
