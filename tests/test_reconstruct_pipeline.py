@@ -13,6 +13,7 @@ from paramcad.errors import GeometryError, PointCloudError
 from paramcad.reconstruct import (
     CheckConfig,
     MeshResult,
+    NormalConfig,
     OptimiseConfig,
     OptimiseTargets,
     ReconstructConfig,
@@ -82,19 +83,26 @@ def test_optimisation_runs_when_targets_are_given():
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_thin_wall_shell_2048_known_failure_is_reported(seed):
-    """The known hard case: 2 mm walls at 2,048 points (spacing ~3.7 mm). The two
-    sides of a wall cannot be told apart, about half the normals point the wrong
-    way and Poisson returns an open surface, or a closed blob far from the points
-    (+1,000 % volume). The stage must raise, not return it. (If this starts to
-    pass, update docs/reconstruct.md.)"""
-    p, _, _ = A.box_shell(2048, seed=seed)
+def test_thin_wall_shell_2048_is_reconstructed_with_the_wall_side_normals(seed):
+    """The hard case: 2 mm walls at 2,048 points (spacing ~3.7 mm). MST normals
+    get about half the signs wrong and Poisson returns an open surface or a
+    +1,000 % blob, which the checks reject (pinned below). The default signed
+    orientation (wall-side priors) gives what the TRUE normals give: a closed mesh
+    within ~0.7 mm of the surface, +26-33 % volume, and holes through the
+    undersampled walls (Euler characteristic -66 to -84 measured; documented in
+    docs/reconstruct.md)."""
+    p, _, dist = A.box_shell(2048, seed=seed)
     rng = np.random.default_rng(100 + seed)
     p = np.vstack([p, rng.uniform(p.min(0) - 10, p.max(0) + 10, (41, 3))])
-    with pytest.raises(GeometryError, match=r"reconstructed mesh: check '(watertight|fidelity)' failed"):
-        reconstruct_mesh(p)
-    res = reconstruct_mesh(p, ReconstructConfig(checks=CheckConfig(raise_on_failure=False)))
-    assert "fidelity" in res.report["checks"]["failed"]
+    res = reconstruct_mesh(p)
+    assert not res.report["checks"]["failed"] and res.report["normals"]["orientation"] == "signed"
+    assert dist(res.vertices).mean() < 1.0
+    true_volume = 120 * 60 * 20 - 116 * 56 * 18
+    assert 1.0 < res.report["checks"]["volume"] / true_volume < 1.5
+    assert res.report["checks"]["euler"] < 2  # handles through the walls: the known limit at this density
+    mst = ReconstructConfig(normals=NormalConfig(orientation="mst"))
+    with pytest.raises(GeometryError, match=r"reconstructed mesh: check '(watertight|fidelity|manifold3d)' failed"):
+        reconstruct_mesh(p, mst)
 
 
 @pytest.mark.parametrize(
