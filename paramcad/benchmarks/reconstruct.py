@@ -194,7 +194,10 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     rec["gmsh_ok"] = gmsh_imports_volume(step)
     sec["step"] = time.perf_counter() - t
     t = time.perf_counter()
-    rec["to_truth"] = _truth_distance(brep.solid, gt_v, gt_f, seed)
+    try:
+        rec["to_truth"] = _truth_distance(brep.solid, gt_v, gt_f, seed)
+    except GeometryError as exc:  # e.g. a face OCCT cannot triangulate: the B-Rep figures above still stand
+        rec["to_truth_error"] = str(exc)[:300]
     sec["to_truth"] = time.perf_counter() - t
     return rec
 
@@ -208,9 +211,16 @@ def _child(args: tuple, path: str) -> None:
     try:
         rec = run_case(*args, partial=path + ".partial")
     except Exception as exc:  # recorded per case: the benchmark reports crashes, it does not hide them
-        rec = {"family": args[0], "seed": args[1], "points": args[2], "stage_failed": "crash",
-               "error": f"{type(exc).__name__}: {exc}"[:300], "trace": traceback.format_exc()[-2000:],
+        rec = {"family": args[0], "seed": args[1], "points": args[2],
                "watertight": False, "valid_solid": False, "hausdorff_ok": False, "gmsh_ok": False, "seconds": {}}
+        partial = Path(path + ".partial")
+        if partial.exists():  # keep the stages that finished before the crash
+            import json
+
+            rec.update(json.loads(partial.read_text()))
+            rec.pop("running", None)
+        rec.update(stage_failed="crash", error=f"{type(exc).__name__}: {exc}"[:300],
+                   trace=traceback.format_exc()[-2000:])
     write_json_atomic(path, rec)
 
 
