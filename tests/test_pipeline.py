@@ -432,3 +432,17 @@ def test_mesh_export_names_must_match_the_format(tmp_path):
     with pytest.raises(FileFormatError, match=".stl"):
         part.export_stl(tmp_path / "m.ply")
     assert not list(tmp_path.iterdir())
+
+
+def test_a_crash_keeps_the_stages_that_finished(tmp_path, monkeypatch):
+    import paramcad.benchmarks.reconstruct as bench
+    from paramcad.io.atomic import write_json_atomic
+
+    def crashing(family, seed, n, out, given, partial=None):
+        write_json_atomic(partial, {**_rec(family, n, watertight=True, mesh_genus=3.0), "running": "brep"})
+        raise RuntimeError("tessellation failed")
+
+    monkeypatch.setattr(bench, "run_case", crashing)
+    rec = bench.run_with_limit(bench._child, ("a", 1, 2048, str(tmp_path), False), tmp_path / "c.json", 20.0)
+    assert rec["stage_failed"] == "crash" and "tessellation failed" in rec["error"]
+    assert rec["watertight"] is True and rec["mesh_genus"] == 3.0 and "running" not in rec
