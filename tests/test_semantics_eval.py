@@ -148,3 +148,29 @@ def test_blend_radii_of_a_filleted_block_and_a_filleted_boss() -> None:
     chamfered = bd.chamfer(box.edges().filter_by(bd.Axis.Z), length=6.0)
     fits, cyl, *_ = _blend_fits(chamfered, 16384, 10.0)
     assert fits == [] and cyl == []
+
+
+def test_tangent_circle_keeps_the_arc_most_points_fit() -> None:
+    """Outer (r = 6 mm, 60 points) and inner (r = 4 mm, 40 points) fillet of a
+    2 mm wall share their centre; both pass the per-point test against the
+    outer faces x = 0, y = 0, and the consensus returns the outer radius exactly."""
+    from paramcad.semantics.blends import BlendConfig, _arc_share, _tangent_circle
+
+    centre = np.array([6.0, 6.0])
+    th_o = np.linspace(np.pi, 1.5 * np.pi, 60)
+    th_i = np.linspace(np.pi, 1.5 * np.pi, 40)
+    nu = np.vstack([np.column_stack([np.cos(th_o), np.sin(th_o)]), np.column_stack([np.cos(th_i), np.sin(th_i)])])
+    xy = np.vstack([centre + 6.0 * nu[:60], centre + 4.0 * nu[60:]])
+    nn, off = np.eye(2), np.zeros(2)
+    fit = _tangent_circle(xy, nu, nn, off, 50.0, 1.0)
+    assert fit is not None
+    c, r, rms, used = fit
+    assert r == pytest.approx(6.0, abs=1e-6) and np.allclose(c, centre, atol=1e-6) and rms < 1e-6
+    assert used[:60].all() and not used[60:].any()
+    assert _arc_share(xy[used], nu[used], c, nn, off, BlendConfig()) == pytest.approx(1.0)
+    # a sharp corner: points on the two faces only, normals the faces' own
+    pts = np.vstack([np.column_stack([np.zeros(10), np.linspace(1, 4, 10)]),
+                     np.column_stack([np.linspace(1, 4, 10), np.zeros(10)])])
+    nrm = np.vstack([np.tile([-1.0, 0.0], (10, 1)), np.tile([0.0, -1.0], (10, 1))])
+    sharp = _tangent_circle(pts, nrm, nn, off, 50.0, 1.0)
+    assert sharp is None or _arc_share(pts[sharp[3]], nrm[sharp[3]], sharp[0], nn, off, BlendConfig()) == 0.0

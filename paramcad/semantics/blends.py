@@ -4,22 +4,20 @@ A constant-radius blend between two faces is, in the right 2D section, a
 circular arc tangent to both faces' traces. After ``detect_primitives``:
 
 1. the points no primitive took are split into connected groups (k nearest
-   neighbours closer than 3 point spacings);
-2. for each group and each pair (A, B) of primitives it touches, the points
-   "between" them are kept: distance to A's inliers plus distance to B's at
-   most 1.5 x its 10 % quantile plus two spacings (the other edges of the
-   group lie farther from one of the two);
-3. the section: for two planes the plane perpendicular to n_A x n_B (a
-   straight fillet: a cylinder); for a plane and a cylinder whose axis lies
-   in the plane's direction the plane perpendicular to that axis; for a
-   plane perpendicular to a cylinder's axis (a boss or a revolved profile:
-   a torus) the meridian coordinates (distance to the axis, axial
-   coordinate); two parallel cylinders: perpendicular to the axes;
-4. a geometric circle fit (:func:`paramcad.primitives.fit_circle_2d`) of the
-   points in that section, accepted when the circle is tangent to both
-   traces (centre at the radius from each, within ``tangency`` x radius
-   plus the inlier distance) and its RMS residual is below the inlier
-   distance.
+   neighbours closer than 3 point spacings); each pair (A, B) of primitives
+   gets the groups that touch both;
+2. of those, the points "between" A and B are kept: distance to A's inliers
+   plus distance to B's at most 1.5 x its 10 % quantile plus two spacings
+   (the group's other edges lie farther from one of the two);
+3. the section in which both are straight lines (:func:`_lines`): for two
+   planes the plane perpendicular to n_A x n_B (a straight fillet: a
+   cylinder); for a plane perpendicular to a cylinder's axis (a boss fillet
+   or a revolved profile arc: a torus) the meridian coordinates (distance to
+   the axis, axial coordinate);
+4. the circle tangent to both lines (:func:`_tangent_circle`: radius from
+   the points and their normals, consensus over the radius, least squares),
+   accepted when its RMS residual is below the inlier distance and 0.1 r
+   and the points cover half of its arc from inside (:func:`_arc_share`).
 
 All lengths mm. Blends that are primitives themselves (a detected cylinder
 of small radius tangent to two planes) are reported by
@@ -32,9 +30,9 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
 from paramcad.errors import PointCloudError
@@ -53,7 +51,7 @@ class BlendConfig:
     max_rms: float = 0.1  # largest RMS residual of the fit, share of its radius (and at most the inlier distance)
     parallel_deg: float = 10.0  # largest angle between a plane's normal and a cylinder's axis for a revolved blend
     normal_deg: float = 10.0  # largest angle between a point normal and the arc's radial direction
-    min_arc: float = 0.5  # least share of the turn between the two faces the points must cover
+    min_arc: float = 0.5  # least share of the arc between its two tangent points the points must cover
     min_turn_deg: float = 20.0  # least angle between two planes' normals for a blend between them
 
 
@@ -131,8 +129,9 @@ def _tangent_circle(xy: np.ndarray, nu: np.ndarray, nn: np.ndarray, off: np.ndar
     arc with unit normal nu lies at c + r nu, so x - c0 = r (dc + nu) gives
     each point its own r (least squares; the sign of nu free) and a residual.
     For each of the four sides, the points with residual <= tol are counted;
-    the side with the most wins, and r is refined by least squares on
-    sum (|x_i - c(r)| - r)^2 over them.
+    the side with the most wins. Among their radii the one that most of them
+    fit within tol / 2 (geometric distance to the circle) is kept, and r is
+    refined by least squares on sum (|x_i - c(r)| - r)^2 over those points.
     """
     try:
         inv = np.linalg.inv(nn)
@@ -143,7 +142,7 @@ def _tangent_circle(xy: np.ndarray, nu: np.ndarray, nn: np.ndarray, off: np.ndar
     nu = nu / np.maximum(length, 1e-300)[:, None]
     c0 = inv @ off
     q = xy - c0
-    best: tuple[int, float, np.ndarray, np.ndarray] | None = None
+    best: tuple[int, float, np.ndarray, np.ndarray, np.ndarray] | None = None
     for s in ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)):
         dc = -(inv @ np.array(s))
         r_i, e_i = np.full(len(xy), np.inf), np.full(len(xy), np.inf)
@@ -156,18 +155,26 @@ def _tangent_circle(xy: np.ndarray, nu: np.ndarray, nn: np.ndarray, off: np.ndar
             r_i[better], e_i[better] = r[better], e[better]
         good = ok_n & (e_i <= tol) & (r_i <= r_max)
         if good.sum() >= 3 and (best is None or good.sum() > best[0]):
-            best = (int(good.sum()), float(np.median(r_i[good])), dc, good)
+            best = (int(good.sum()), float(np.median(r_i[good])), dc, good, r_i)
     if best is None:
         return None
-    _, r0, dc, good = best
+    _, r0, dc, good, r_cand = best
+    # consensus over r: the two sides of a wall give concentric arcs (r and r - wall)
+    # whose points all pass the per-point test; keep the radius most points agree on
+    cand = np.unique(np.append(r_cand[good], r0))
+    dist = np.abs(np.linalg.norm(xy[None, :, :] - (c0 + cand[:, None, None] * dc), axis=2) - cand[:, None])
+    votes = ((dist <= 0.5 * tol) & good[None, :]).sum(axis=1)
+    used = good & (dist[int(np.argmax(votes))] <= 0.5 * tol)
+    if used.sum() < 3:
+        return None
 
     def resid(x: np.ndarray) -> np.ndarray:
-        return np.linalg.norm(xy[good] - (c0 + x[0] * dc), axis=1) - x[0]
+        return np.linalg.norm(xy[used] - (c0 + x[0] * dc), axis=1) - x[0]
 
-    sol = least_squares(resid, np.array([r0]), bounds=([0.0], [r_max]))
+    sol = least_squares(resid, np.array([float(cand[int(np.argmax(votes))])]), bounds=([0.0], [r_max]))
     r = float(sol.x[0])
     res = resid(sol.x)
-    return c0 + r * dc, r, float(np.sqrt(np.mean(res * res))), good
+    return c0 + r * dc, r, float(np.sqrt(np.mean(res * res))), used
 
 
 def _arc_share(xy: np.ndarray, nu: np.ndarray, centre: np.ndarray, nn: np.ndarray, off: np.ndarray,
@@ -176,8 +183,10 @@ def _arc_share(xy: np.ndarray, nu: np.ndarray, centre: np.ndarray, nn: np.ndarra
 
     xy, nu : (k, 2) section coordinates and normals; the lines nn[i] . x = off[i].
     Only points whose normal agrees with the circle's radial direction (within
-    ``cfg.normal_deg``, sign free) count: a chamfer or a cone between the two
-    faces has one normal throughout and covers nothing.
+    ``cfg.normal_deg``, sign free) count, and at least two must lie inside the
+    arc (normals away from both faces' normals): a chamfer or a cone between
+    the two faces has one normal throughout, a sharp edge has only the faces'
+    own normals, and both cover nothing.
     """
     feet = [centre - (float(nn[i] @ centre) - off[i]) * nn[i] for i in range(2)]
     ends = [(f - centre) / max(float(np.linalg.norm(f - centre)), 1e-300) for f in feet]
@@ -185,8 +194,12 @@ def _arc_share(xy: np.ndarray, nu: np.ndarray, centre: np.ndarray, nn: np.ndarra
     v = xy - centre
     u = v / np.maximum(np.linalg.norm(v, axis=1), 1e-300)[:, None]
     w = nu / np.maximum(np.linalg.norm(nu, axis=1), 1e-300)[:, None]
-    ok = np.abs((u * w).sum(axis=1)) >= np.cos(np.radians(cfg.normal_deg))
-    if ok.sum() < 2 or arc <= 0:
+    cos_n = np.cos(np.radians(cfg.normal_deg))
+    ok = np.abs((u * w).sum(axis=1)) >= cos_n
+    # inside the arc: normals away from both faces' normals (points on the two faces
+    # next to a sharp edge fit a "circle" through their tangent points, with no inside)
+    inside = ok & (np.abs(w @ nn[0]) < cos_n) & (np.abs(w @ nn[1]) < cos_n)
+    if inside.sum() < 2 or arc <= 0:
         return 0.0
     mid = ends[0] + ends[1]
     ref = np.arctan2(mid[1], mid[0])
