@@ -220,7 +220,8 @@ def fit_blends(
     points, normals : (m, 3) mm / unit, the cloud the detections came from;
     detections : ``detect_primitives`` on it; distance_threshold : mm, its
     inlier distance (bound of the fit's RMS residual).
-    Returns one Blend per accepted pair of primitives, most points first.
+    Returns at most one Blend per pair of primitives, most points first; fits
+    sharing most of their points with a better one (lower RMS / r) are dropped.
     """
     p = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
@@ -282,7 +283,16 @@ def fit_blends(
             continue
         pt = o + centre[0] * e1 + centre[1] * e2 if kind == "straight" else o + centre[1] * ax
         out.append(Blend(r, (a, b), kind, ax, pt, np.sort(sel[used]), rms))
-    return sorted(out, key=lambda bl: -len(bl.inliers))
+    # one point, one blend: on a shell a group touches the inner and the outer faces,
+    # and a pair mixing them fits the same points worse; the best fits (least RMS
+    # relative to r) claim their points first, a fit left with under half is dropped
+    claimed = np.zeros(len(p), dtype=bool)
+    kept: list[Blend] = []
+    for bl in sorted(out, key=lambda bl: (bl.rms / max(bl.radius, 1e-12), -len(bl.inliers))):
+        if (~claimed[bl.inliers]).sum() >= 0.5 * len(bl.inliers):
+            kept.append(bl)
+            claimed[bl.inliers] = True
+    return sorted(kept, key=lambda bl: -len(bl.inliers))
 
 
 def detected_blends(detections: Sequence[Detection], max_radius: float, distance_threshold: float) -> list[Blend]:
