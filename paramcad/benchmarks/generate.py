@@ -97,7 +97,7 @@ def _condition(parts: list[Any]) -> Any:
 
 
 def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: int = 6,
-            n: int | None = None, eta_correction: float = 1e-3) -> np.ndarray:
+            n: int | None = None, eta_correction: float = 1e-3, ddim_eta: float = 0.0) -> np.ndarray:
     """(B, 2048, 3) mm samples for ``cond`` (or ``n`` unconditional ones), in batches."""
     import torch
 
@@ -112,7 +112,7 @@ def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: 
         b = sub.batch_size if sub is not None else min(batch, total - i)
         s = sample(ck.model, sampling_scheduler(ck), sub, n_points=2048, steps=steps, correction=correction,
                    eta_correction=eta_correction,
-                   batch_size=None if sub is not None else b, measure_fn=measure_cloud,
+                   batch_size=None if sub is not None else b, measure_fn=measure_cloud, eta=ddim_eta,
                    generator=torch.Generator().manual_seed(seed + i), clip_x0=CLIP_X0)
         out.append(s.points_mm.detach().numpy().astype(np.float64))
     return np.concatenate(out)
@@ -387,7 +387,7 @@ def _plot(res: dict[str, Any], path: Path) -> None:
 
 def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val", n_parts: int = 12,
                       steps: int = 200, timesteps: tuple[int, ...] = (20, 100, 300), seed: int = 0,
-                      margin_mm: float = 20.0) -> dict[str, Any]:
+                      margin_mm: float = 20.0, ddim_etas: tuple[float, ...] = (0.0,)) -> dict[str, Any]:
     """Checkpoints side by side on ``n_parts`` parts of ``split`` (evenly spaced in id order, so every
     category appears); one torch thread. Per checkpoint, full condition and null condition:
 
@@ -397,7 +397,8 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
       frame, no re-centring), mean over parts;
     * ``cd_mm``: mean-L2 Chamfer of the sample (re-centred) to the part's 2,048-point cloud;
     * ``dev``: mean |g(x) - c| per parameter (g = ``measure_cloud``, c = the B-Rep value);
-    * ``seconds``: wall time of the sampling (n_parts shapes).
+    * ``seconds``: wall time of the sampling (n_parts shapes);
+    * the sample figures again with suffix ``_eta<e>`` for each DDIM eta in ``ddim_etas`` other than 0.
 
     ``res["oracle"]["mse_t<t>"]`` is the eps-MSE of the Bayes-optimal denoiser that knows each part
     (``_oracle_eps``), with the same noise: the floor no network can beat. At small t it is
@@ -419,7 +420,8 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
     truth = val.params[idx].numpy()
     lo, hi = pts.amin(1, keepdim=True) - margin_mm, pts.amax(1, keepdim=True) + margin_mm
     res: dict[str, Any] = {"split": split, "parts": [val.ids[i] for i in idx.tolist()], "steps": steps,
-                           "margin_mm": margin_mm, "timesteps": list(timesteps), "models": {}, "oracle": {}}
+                           "margin_mm": margin_mm, "timesteps": list(timesteps), "models": {}, "oracle": {},
+                           "ddim_etas": list(ddim_etas)}
     for name, path in checkpoints.items():
         ck = load_default_model(path)
         scale = ck.coord_scale_mm
@@ -441,16 +443,18 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
                     eps = ck.model(ck.scheduler.add_noise(x0, noise, tt), tt, c)
                     r[f"mse_t{t}"] = float(torch.mean((eps - noise) ** 2))
             _sample(ck, c[slice(0, 1)], 1, seed, correction=False)  # warm-up (lazy imports, thread pool)
-            t0 = time.perf_counter()
-            x = torch.as_tensor(_sample(ck, c, steps, seed, correction=False))
-            r["seconds"] = time.perf_counter() - t0
-            out = ((x < lo) | (x > hi)).any(-1).double().mean(1)
-            r["outside"] = float(out.mean())
-            r["outside_per_part"] = [float(v) for v in out]
-            xc = x - (x.amin(1, keepdim=True) + x.amax(1, keepdim=True)) / 2
-            r["cd_mm"] = float(chamfer_torch(xc.float(), pts).mean())
-            dev = np.abs(_measure(x.numpy()) - truth)
-            r["dev"] = {n: float(np.nanmean(dev[:, j])) for j, n in enumerate(PARAMETER_NAMES)}
+            for eta in ddim_etas:
+                t0 = time.perf_counter()
+                x = torch.as_tensor(_sample(ck, c, steps, seed, correction=False, ddim_eta=eta))
+                sfx = "" if eta == 0 else f"_eta{eta:g}"
+                r["seconds" + sfx] = time.perf_counter() - t0
+                out = ((x < lo) | (x > hi)).any(-1).double().mean(1)
+                r["outside" + sfx] = float(out.mean())
+                r["outside_per_part" + sfx] = [float(v) for v in out]
+                xc = x - (x.amin(1, keepdim=True) + x.amax(1, keepdim=True)) / 2
+                r["cd_mm" + sfx] = float(chamfer_torch(xc.float(), pts).mean())
+                dev = np.abs(_measure(x.numpy()) - truth)
+                r["dev" + sfx] = {n: float(np.nanmean(dev[:, j])) for j, n in enumerate(PARAMETER_NAMES)}
             row[label] = r
         res["models"][name] = row
     return res
@@ -492,11 +496,13 @@ def compare_markdown(res: dict[str, Any]) -> str:
         lines.append("| eps-MSE floor (oracle that knows the part) t = " + ", ".join(str(t) for t in res["timesteps"])
                      + " | " + ", ".join(f"{res['oracle'][f'mse_t{t}']:.3f}" for t in res["timesteps"])
                      + " |" + " |" * (len(cols) - 1))
-    add(f"points > {res['margin_mm']:g} mm outside the bbox", lambda r: 100 * r["outside"], ".1f")
-    add("CD to the part (mm, centred)", lambda r: r["cd_mm"], ".1f")
-    for n in PARAMETER_NAMES:
-        add(f"abs(g - c) {n}", lambda r, n=n: r["dev"][n], ".4g")
-    add(f"sampling s ({len(res['parts'])} shapes)", lambda r: r["seconds"], ".1f")
+    for eta in res.get("ddim_etas", [0.0]):
+        sfx, tag = ("", "") if eta == 0 else (f"_eta{eta:g}", f", DDIM eta {eta:g}")
+        add(f"% points > {res['margin_mm']:g} mm outside the bbox{tag}", lambda r, s=sfx: 100 * r["outside" + s], ".1f")
+        add(f"CD to the part (mm, centred){tag}", lambda r, s=sfx: r["cd_mm" + s], ".1f")
+        for n in PARAMETER_NAMES:
+            add(f"abs(g - c) {n}{tag}", lambda r, n=n, s=sfx: r["dev" + s][n], ".4g")
+        add(f"sampling s ({len(res['parts'])} shapes){tag}", lambda r, s=sfx: r["seconds" + s], ".1f")
     return "\n".join(lines) + "\n"
 
 
@@ -504,7 +510,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from paramcad.io.atomic import write_json_atomic, write_text_atomic
 
     cks = dict(item.split("=", 1) for item in args.checkpoint)
-    res = compare_denoisers(cks, args.data, args.split, args.parts, args.steps, seed=args.seed)
+    res = compare_denoisers(cks, args.data, args.split, args.parts, args.steps, seed=args.seed,
+                            ddim_etas=tuple(args.ddim_eta))
     md = compare_markdown(res)
     if args.out:
         out = Path(args.out)
@@ -591,6 +598,8 @@ def register(bsub: argparse._SubParsersAction) -> None:
     c.add_argument("--parts", type=int, default=12)
     c.add_argument("--steps", type=int, default=200)
     c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--ddim-eta", type=float, nargs="+", default=[0.0],
+                   help="DDIM eta values to sample with (0: deterministic, the default of generate)")
     c.add_argument("--out", help="folder for compare.json and compare.md")
     c.set_defaults(func=_cmd_compare)
     t = bsub.add_parser("generate-step", help="milliseconds of one denoiser call, with and without local blocks")

@@ -140,6 +140,7 @@ def generate(
     num_threads: int | None = None,
     clip_x0: float | None = CLIP_X0,
     correction_max_step: float | None = 0.005,
+    ddim_eta: float = 0.0,
 ) -> Generation:
     """Generate ``n`` point clouds (mm) of the part ``spec`` asks for.
 
@@ -154,6 +155,9 @@ def generate(
     clip_x0 : clamp of x0_hat in model units (``CLIP_X0``; None: no clamp).
     correction_max_step : Formula 10's trust region, model units per point and step
         (``sampling.sample``; 0.005 = 0.5 mm; None: plain Formula 10).
+    ddim_eta : DDIM's stochasticity (0: the paper's deterministic DDIM; 1: DDPM-like
+        fresh noise every step, which on the shipped models puts far fewer points
+        outside the part, docs/generate.md "Known limits").
     """
     t0 = time.time()
     for name, v, lo in (("n", n, 1), ("steps", steps, 1), ("seed", seed, 0)):
@@ -171,7 +175,7 @@ def generate(
                  eta_correction=eta_correction, correction=correction, correction_steps=correction_steps,
                  batch_size=None if cond is not None else n, generator=torch.Generator().manual_seed(seed),
                  measure_fn=measure_cloud, num_threads=num_threads, clip_x0=clip_x0,
-                 correction_max_step=correction_max_step)
+                 correction_max_step=correction_max_step, eta=ddim_eta)
     base = out.points_mm.detach()
     with torch.no_grad():
         measured = measure_cloud(base.double()).numpy()
