@@ -69,7 +69,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
                       guidance_scale=args.guidance, correction=not args.no_correction,
                       eta_correction=args.eta, correction_steps=args.correction_steps,
                       checkpoint=args.checkpoint, num_threads=args.threads,
-                      correction_max_step=args.correction_max_step)
+                      correction_max_step=args.correction_max_step, ddim_eta=args.ddim_eta)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     summary = result.as_dict()
@@ -131,6 +131,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--correction-steps", type=int, help="correct only the last k steps (default: every step)")
     s.add_argument("--correction-max-step", type=float, default=0.005,
                    help="trust region: most a point moves in one correction, model units (0.005 = 0.5 mm)")
+    s.add_argument("--ddim-eta", type=float, default=0.0,
+                   help="DDIM stochasticity: 0 deterministic (the paper), 1 DDPM-like fresh noise every step")
     s.add_argument("--checkpoint", help="checkpoint folder (default: the shipped model)")
     s.add_argument("--threads", type=int)
     s.add_argument("--format", nargs="+", choices=("ply", "npz"), default=["ply", "npz"])
