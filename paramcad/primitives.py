@@ -729,6 +729,9 @@ def detect_primitives(
         raise ValueError(f"distance_threshold must be a positive number of mm, got {distance_threshold!r}")
     if not (0 < angle_threshold_deg < 90):
         raise ValueError(f"angle_threshold_deg must lie in (0, 90), got {angle_threshold_deg!r}")
+    if bands < 1 or not (max_median_residual > 0 and max_bending > 0):
+        raise ValueError(f"bands must be >= 1 and the test shares > 0, got {bands!r}, "
+                         f"{max_median_residual!r}, {max_bending!r}")
     bad = set(kinds) - {"plane", "cylinder"}
     if bad or not kinds:
         raise ValueError(f"kinds must be a non-empty subset of ('plane', 'cylinder'), got {tuple(kinds)!r}")

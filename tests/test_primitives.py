@@ -265,6 +265,8 @@ def test_detect_rejects_bad_arguments():
         detect_primitives(p, n, distance_threshold=0.0, min_support=1)
     with pytest.raises(ValueError, match="kinds"):
         detect_primitives(p, n, distance_threshold=0.1, min_support=1, kinds=("sphere",))
+    with pytest.raises(ValueError, match="bands"):
+        detect_primitives(p, n, distance_threshold=0.1, min_support=1, bands=0)
     with pytest.raises(PointCloudError, match="normals"):
         detect_primitives(p, n[:5], distance_threshold=0.1, min_support=1)
     with pytest.raises(PointCloudError, match="not finite"):
