@@ -116,6 +116,8 @@ def test_init_from_a_checkpoint_fine_tunes_and_keeps_new_tensors(data_dir, tmp_p
     assert hist[0]["new_tensors"] == rec["new_tensors"]
     ck = load_checkpoint(r.checkpoint)
     assert ck.config == v2cfg and ck.metadata["train_config"]["init_from"] == str(src.checkpoint)
+    assert ck.metadata["init"] == {"init_from": str(src.checkpoint), "init_steps": 3,
+                                   "init_sha256": rec["init_sha256"]}
     assert any(float(v.abs().max()) > 0 for k, v in ck.model.state_dict().items() if k.startswith("local.") and "out" in k)
     # resume: a stopped init_from run continues from its state exactly as an uninterrupted one
     first = train(replace(cfg, out=str(tmp_path / "v2b"), time_limit_s=0.0), progress=False)

@@ -419,6 +419,9 @@ def train(cfg: TrainConfig, progress: bool = True, allow_changes: frozenset[str]
                 "frame": "bounding-box centre of the part at the origin, family axes, mm",
                 "parameters": count_parameters(model), "final": final,
                 "world_size": world, "last": history[-1] if history else {}}
+        init = next((h for h in history if "init_from" in h), None)
+        if init is not None:  # a fine-tuned model says what it started from
+            meta["init"] = {k: init[k] for k in ("init_from", "init_steps", "init_sha256") if k in init}
         save_checkpoint(ema_dir, ema.model, scheduler, metadata=json.loads(json.dumps(meta, default=float)))
         write_curves(history, out / "curves.png")
 
