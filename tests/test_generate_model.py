@@ -75,9 +75,9 @@ def test_bad_config_raises(kw):
 
 def test_default_size():
     m = Denoiser()
-    # pinned: a change of architecture shows here; v1 (no local blocks) had 1,750,979
-    assert count_parameters(m) == 1_803_491
-    assert count_parameters(Denoiser(DenoiserConfig(local_blocks=0))) == 1_750_979
+    # pinned: a change of architecture shows here; the default is v1 (no local blocks), v2 has two
+    assert count_parameters(m) == 1_750_979
+    assert count_parameters(Denoiser(DenoiserConfig(local_blocks=2))) == 1_803_491
     assert 1_000_000 <= count_parameters(m) <= 2_000_000
 
 
@@ -85,7 +85,7 @@ def test_config_without_local_fields_is_the_v1_architecture():
     v1 = {k: v for k, v in DenoiserConfig().to_dict().items() if not k.startswith("local_")}
     cfg = DenoiserConfig.from_dict(v1)
     assert cfg.local_blocks == 0 and len(Denoiser(cfg).local) == 0
-    assert DenoiserConfig().local_blocks == 2  # new models get the local blocks
+    assert DenoiserConfig().local_blocks == 0  # the shipped architecture; v2 asks for local_blocks=2
     assert DenoiserConfig.from_dict({**v1, "local_blocks": 1}).local_blocks == 1
     for kw in (dict(local_blocks=-1), dict(local_k=0), dict(local_width=0), dict(local_rel_scale=0.0)):
         with pytest.raises(SpecError, match=next(iter(kw))):
@@ -121,7 +121,8 @@ def test_condition_attention_equals_textbook_multihead_attention():
 
 
 # -- equivariance ------------------------------------------------------------------------------
-@pytest.mark.parametrize("cfg, n", [(TINY, 300), (DenoiserConfig(), 512)])
+@pytest.mark.parametrize("cfg, n", [(TINY, 300), (replace(TINY, local_blocks=2, local_k=8), 300),
+                                    (DenoiserConfig(), 512), (DenoiserConfig(local_blocks=2), 512)])
 def test_permutation_equivariance(cfg, n):
     m = _randomise(Denoiser(cfg))
     g = torch.Generator().manual_seed(1)

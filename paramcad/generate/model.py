@@ -53,7 +53,8 @@ __all__ = ["DenoiserConfig", "Denoiser", "ConditionAttention", "LocalBlock", "kn
 
 @dataclass(frozen=True)
 class DenoiserConfig:
-    """Architecture of ``Denoiser``; the defaults give 1.75 M parameters.
+    """Architecture of ``Denoiser``; the defaults (the shipped v1) give 1.75 M parameters, 1.80 M
+    with ``local_blocks=2`` (v2).
 
     width : per-point feature width W (112: ~11 ms/step at 2,048 points on one
         CPU thread, where 128 measured ~15 ms; see tests/test_generate_model.py).
@@ -66,9 +67,9 @@ class DenoiserConfig:
     time_dim : sinusoidal timestep embedding width.
     num_train_timesteps : range of t the embedding expects (for validation).
     coord_scale_mm : model-space unit in mm (x_model = x_mm / coord_scale_mm).
-    local_blocks : k-NN edge blocks (``LocalBlock``) after the latent write, 0 = none
-        (the v1 architecture). ``from_dict`` reads a config without the key as 0,
-        so v1 checkpoints load as v1.
+    local_blocks : k-NN edge blocks (``LocalBlock``) after the latent write; 0 = none,
+        the v1 architecture of the shipped model (v2, fine-tuned with 2, was not
+        better overall: docs/generate.md). A config without the key reads as 0.
     local_k : neighbours per point (the point itself included), model-space distance.
     local_width : hidden width of the edge MLP.
     local_rel_scale : relative positions x_j - x_i enter the edge MLP multiplied by
@@ -89,7 +90,7 @@ class DenoiserConfig:
     time_dim: int = 128
     num_train_timesteps: int = 1000
     coord_scale_mm: float = 100.0
-    local_blocks: int = 2
+    local_blocks: int = 0
     local_k: int = 16
     local_width: int = 64
     local_rel_scale: float = 20.0
