@@ -136,7 +136,7 @@ def test_init_from_a_mismatched_checkpoint_is_refused(data_dir, tmp_path):
 
     src = train(_cfg(data_dir, tmp_path / "v1", max_steps=1, model=replace(TINY, local_blocks=1)), progress=False)
     with pytest.raises(CheckpointError, match="shape"):
-        init_from_checkpoint(Denoiser(replace(TINY, width=24)), src.checkpoint, DDPMScheduler())
+        init_from_checkpoint(Denoiser(replace(TINY, width=24, local_blocks=1)), src.checkpoint, DDPMScheduler())
     with pytest.raises(CheckpointError, match="lacks.*local"):  # the checkpoint has tensors the model has not
         init_from_checkpoint(Denoiser(replace(TINY, local_blocks=0)), src.checkpoint, DDPMScheduler())
     with pytest.raises(CheckpointError, match="coord_scale_mm"):

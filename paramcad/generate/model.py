@@ -12,9 +12,11 @@ h_c and Formula 7). Per step, with N points and M latent tokens:
 5. latent blocks: self-attention over [latents; condition tokens] + MLP,
    adaptive LayerNorm on the timestep                              (M x M)
 6. points cross-attend back to the latents (write) + per-point MLP  (N x M)
+6'. optional local blocks (``local_blocks``, v2): EdgeConv over the k
+   nearest noisy points, max-pooled, residual, zero-initialised    (N x k)
 7. Formula 7 again, then a per-point head -> eps_i in R^3
 
-No attention runs over point pairs, so the cost is linear in N (the paper
+No attention runs over point pairs, so the latent path's cost is linear in N (the paper
 sizes N = 2048; dependencies.md measured full point self-attention at 538
 ms/step against 16 ms for a latent design). Every per-point operation is
 shared across points and every reduction over points is a softmax-weighted
