@@ -91,7 +91,8 @@ def pca_normals(points: np.ndarray, k: int | Sequence[int] = (8, 12, 16, 24)) ->
 
 def _orientation_graph(
     pts: np.ndarray, nrm: np.ndarray, k: int, gamma: float
-) -> coo_matrix:
+) -> tuple[coo_matrix, np.ndarray]:
+    """The symmetric kNN graph with the MST weights, and the (n, k + 1) kNN distances."""
     dist, idx = _knn(pts, k)
     n = pts.shape[0]
     rows = np.repeat(np.arange(n), k)
@@ -106,7 +107,7 @@ def _orientation_graph(
     # scipy's sparse graphs treat an explicit 0 as "no edge": keep weights > 0
     w = np.maximum(w, 0.0) + 1e-9
     g = coo_matrix((w, (rows, cols)), shape=(n, n)).tocsr()
-    return g.maximum(g.T)  # w_ij is symmetric in i, j: this only symmetrises the pattern
+    return g.maximum(g.T), dist  # w_ij is symmetric in i, j: this only symmetrises the pattern
 
 
 def _score(pts: np.ndarray, nrm: np.ndarray, area: np.ndarray) -> float:
@@ -144,11 +145,10 @@ def orient_normals(
     nrm = np.array(normals, dtype=np.float64, copy=True)
     if nrm.shape != pts.shape or not np.all(np.isfinite(nrm)):
         raise PointCloudError(f"normals: expected finite shape {pts.shape}, got {nrm.shape}")
-    graph = _orientation_graph(pts, nrm, k, gamma)
+    graph, dist = _orientation_graph(pts, nrm, k, gamma)
     ncomp, labels = connected_components(graph, directed=False)
     tree = minimum_spanning_tree(graph)
     tree = tree + tree.T
-    dist, _ = _knn(pts, k)
     area = np.maximum(dist[:, -1], 1e-12) ** 2
     flipped = 0
     scores = []

@@ -48,6 +48,36 @@ from paramcad.reconstruct.outliers import validate_points
 __all__ = ["wall_side_prior", "orient_normals_signed"]
 
 
+def _wall_votes(
+    pts: np.ndarray,
+    nrm: np.ndarray,
+    dist: np.ndarray,
+    idx: np.ndarray,
+    k: int,
+    parallel_deg: float = 30.0,
+    offset_fraction: float = 0.35,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Signed offsets (n, k) of the first ``k`` neighbours along n_i, mm, and which of
+    them lie on the other skin of a wall (n, k) bool: normal within ``parallel_deg`` of
+    +-n_i and offset above ``offset_fraction`` x the median distance of those k.
+
+    dist, idx : (n, >= k + 1) from a kNN query of ``pts`` on itself (column 0: the point).
+    """
+    nb = idx[:, 1 : k + 1]
+    off = np.einsum("nkj,nj->nk", pts[nb] - pts[:, None], nrm)
+    spacing = np.median(dist[:, 1 : k + 1], axis=1)
+    parallel = np.abs(np.einsum("nkj,nj->nk", nrm[nb], nrm)) > np.cos(np.radians(parallel_deg))
+    return off, parallel & (np.abs(off) > offset_fraction * spacing[:, None])
+
+
+def _prior_from_votes(off: np.ndarray, votes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n_pos = (votes & (off > 0)).sum(axis=1)
+    n_neg = (votes & (off < 0)).sum(axis=1)
+    total = n_pos + n_neg
+    conf = np.abs(n_pos - n_neg) / np.maximum(total, 1) * np.minimum(1.0, total / 3.0)
+    return np.where(n_pos > n_neg, -1.0, 1.0), conf
+
+
 def wall_side_prior(
     points: np.ndarray,
     normals: np.ndarray,
@@ -69,16 +99,7 @@ def wall_side_prior(
     if nrm.shape != pts.shape:
         raise PointCloudError(f"normals: expected shape {pts.shape}, got {nrm.shape}")
     dist, idx = cKDTree(pts).query(pts, k=k + 1)
-    nb = idx[:, 1:]
-    off = np.einsum("nkj,nj->nk", pts[nb] - pts[:, None], nrm)
-    spacing = np.median(dist[:, 1:], axis=1)
-    parallel = np.abs(np.einsum("nkj,nj->nk", nrm[nb], nrm)) > np.cos(np.radians(parallel_deg))
-    votes = parallel & (np.abs(off) > offset_fraction * spacing[:, None])
-    n_pos = (votes & (off > 0)).sum(axis=1)
-    n_neg = (votes & (off < 0)).sum(axis=1)
-    total = n_pos + n_neg
-    conf = np.abs(n_pos - n_neg) / np.maximum(total, 1) * np.minimum(1.0, total / 3.0)
-    return np.where(n_pos > n_neg, -1.0, 1.0), conf
+    return _prior_from_votes(*_wall_votes(pts, nrm, dist, idx, k, parallel_deg, offset_fraction))
 
 
 def orient_normals_signed(
@@ -117,11 +138,11 @@ def orient_normals_signed(
         raise PointCloudError(f"normals: expected finite shape {pts.shape}, got {nrm.shape}")
     n = pts.shape[0]
     mst, mst_info = orient_normals(pts, nrm, k=mst_k, gamma=gamma)
-    u, conf = wall_side_prior(pts, nrm, k=prior_k)
+    dist, idx = cKDTree(pts).query(pts, k=max(k, prior_k) + 1)  # one query for the prior and the graph
+    u, conf = _prior_from_votes(*_wall_votes(pts, nrm, dist, idx, prior_k))
 
-    dist, idx = cKDTree(pts).query(pts, k=k + 1)
     rows = np.repeat(np.arange(n), k)
-    cols = idx[:, 1:].ravel()
+    cols = idx[:, 1 : k + 1].ravel()
     e = pts[cols] - pts[rows]
     elen = np.maximum(np.linalg.norm(e, axis=1), 1e-12)
     dot = np.einsum("ij,ij->i", nrm[rows], nrm[cols])
@@ -129,10 +150,8 @@ def orient_normals_signed(
     w = np.abs(dot) * np.exp(-((tilt / tilt_scale) ** 2))
     sigma = np.sign(dot)
     if cross_wall:
-        # an edge to the other skin of a wall (a wall-side voter) wants opposite normals
-        spacing = np.median(dist[:, 1:], axis=1)
-        off = np.abs(np.einsum("ij,ij->i", e, nrm[rows]))
-        across = (np.abs(dot) > np.cos(np.radians(30.0))) & (off > 0.35 * spacing[rows])
+        # an edge to the other skin of a wall (a wall-side voter among the k) wants opposite normals
+        across = _wall_votes(pts, nrm, dist, idx, k)[1].ravel()
         w = np.where(across, np.abs(dot), w)
         sigma = np.where(across, -sigma, sigma)
     keep = w > min_edge_weight
@@ -150,7 +169,7 @@ def orient_normals_signed(
     prior_mass = np.bincount(labels, weights=conf, minlength=ncomp)
     weak = prior_mass[labels] < min_component_prior
     out[weak] = mst[weak]
-    area = np.maximum(dist[:, -1], 1e-12) ** 2
+    area = np.maximum(dist[:, k], 1e-12) ** 2
     flipped, scores = 0, []
     for comp in range(ncomp):
         m = labels == comp
