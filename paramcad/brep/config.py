@@ -36,6 +36,9 @@ class BRepConfig:
     max_patch_normal_deg : largest angle between a face normal of a free-form
         patch and the patch's mean normal (each patch is a height field over
         its mean plane).
+    spread_rounds : rounds of the segmentation's disc loop that enforce
+        ``max_patch_normal_deg``; later rounds accept every disc (on noisy
+        meshes splits and merges of small patches can cycle without end).
     crease_weight : geodesic k-means edge length factor ``1 + crease_weight (1 - cos)``.
     lloyd_iterations : geodesic Lloyd iterations of the k-means segmentation.
     min_patch_faces : smaller patches are merged into a neighbour.
@@ -66,6 +69,7 @@ class BRepConfig:
     cylinder_min_span_deg: float = 15.0
     max_cylinder_radius_ratio: float = 0.5
     max_patch_normal_deg: float = 40.0
+    spread_rounds: int = 12
     crease_weight: float = 10.0
     lloyd_iterations: int = 4
     min_patch_faces: int = 6
@@ -100,7 +104,7 @@ class BRepConfig:
             raise ValueError(f"BRepConfig.surface_grids must be pole counts >= 2, got {self.surface_grids!r}")
         if not (0 < self.primitive_angle_deg < 90 and 0 < self.max_patch_normal_deg < 90):
             raise ValueError("BRepConfig: angles must lie in (0, 90) degrees")
-        for name in ("max_rounds", "lloyd_iterations", "min_patch_faces", "check_samples"):
+        for name in ("max_rounds", "lloyd_iterations", "min_patch_faces", "check_samples", "spread_rounds"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"BRepConfig.{name} must be >= 0")
 

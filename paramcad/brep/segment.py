@@ -48,8 +48,6 @@ from paramcad.brep.mesh import MeshTopology
 from paramcad.errors import GeometryError
 from paramcad.primitives import Cylinder, Plane, detect_primitives, fit_cylinder, fit_plane
 
-SPREAD_ROUNDS = 12  # rounds of the disc loop that enforce the height-field (normal spread) condition
-
 __all__ = ["Border", "Segmentation", "segment", "refine_segmentation", "extract_borders", "patch_is_disc"]
 
 
@@ -597,8 +595,8 @@ def _enforce(
         # splits and merges of small noisy patches can cycle without repeating a
         # patch exactly (measured on Poisson meshes of 2,048-point clouds: ~108
         # height-field failures every round for 40 rounds); from round
-        # ``spread_rounds`` on, every disc is accepted
-        hopeless |= round_ >= SPREAD_ROUNDS
+        # ``config.spread_rounds`` on, every disc is accepted
+        hopeless |= round_ >= config.spread_rounds
         ok = disc & (spread | (prim >= 0) | hopeless)
         bad = np.flatnonzero(~ok)
         cyl = [q for q in range(p) if prim[q] >= 0 and isinstance(primitives[prim[q]], Cylinder) and ok[q]]
