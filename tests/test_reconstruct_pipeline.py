@@ -12,6 +12,7 @@ import pytest
 from paramcad.errors import GeometryError, PointCloudError
 from paramcad.reconstruct import (
     CheckConfig,
+    DensifyConfig,
     MeshResult,
     NormalConfig,
     OptimiseConfig,
@@ -20,9 +21,10 @@ from paramcad.reconstruct import (
     check_mesh,
     reconstruct_mesh,
 )
+from paramcad.metrics import point_to_surface
 from paramcad.reconstruct import _analytic as A
 
-STAGES = ("outliers", "normals", "poisson", "smoothing", "optimise", "checks", "total")
+STAGES = ("outliers", "normals", "densify", "poisson", "smoothing", "optimise", "checks", "total")
 
 
 def test_sphere_2048_watertight_outward_close_to_truth():
@@ -87,19 +89,28 @@ def test_thin_wall_shell_2048_is_reconstructed_with_the_wall_side_normals(seed):
     """The hard case: 2 mm walls at 2,048 points (spacing ~3.7 mm). MST normals
     get about half the signs wrong and Poisson returns an open surface or a
     +1,000 % blob, which the checks reject (pinned below). The default signed
-    orientation (wall-side priors) gives what the TRUE normals give: a closed mesh
-    within ~0.7 mm of the surface, +26-33 % volume, and holes through the
-    undersampled walls (Euler characteristic -66 to -84 measured; documented in
-    docs/reconstruct.md)."""
+    orientation (wall-side priors) plus the tangent-disc densification give a
+    closed mesh within ~0.3 mm of the surface (both ways), +7-9 % volume, and
+    some holes through the undersampled walls (Euler characteristic -62 to -74
+    measured; documented in docs/reconstruct.md). Without densification: ~0.7 mm
+    and +26-33 % volume (pinned on seed 0)."""
     p, _, dist = A.box_shell(2048, seed=seed)
     rng = np.random.default_rng(100 + seed)
     p = np.vstack([p, rng.uniform(p.min(0) - 10, p.max(0) + 10, (41, 3))])
+    truth = A.box_shell(20_000, seed=99)[0]
+    true_volume = 120 * 60 * 20 - 116 * 56 * 18
     res = reconstruct_mesh(p)
     assert not res.report["checks"]["failed"] and res.report["normals"]["orientation"] == "signed"
-    assert dist(res.vertices).mean() < 1.0
-    true_volume = 120 * 60 * 20 - 116 * 56 * 18
-    assert 1.0 < res.report["checks"]["volume"] / true_volume < 1.5
+    assert res.report["n_poisson_input"] == 8 * res.report["n_kept"]
+    assert dist(res.vertices).mean() < 0.4
+    assert point_to_surface(truth, res.vertices, res.faces).mean() < 0.45  # the walls are there
+    assert 1.0 < res.report["checks"]["volume"] / true_volume < 1.15
     assert res.report["checks"]["euler"] < 2  # handles through the walls: the known limit at this density
+    if seed == 0:
+        sparse = reconstruct_mesh(p, ReconstructConfig(densify=DensifyConfig(enabled=False)))
+        assert dist(sparse.vertices).mean() > 0.6
+        assert point_to_surface(truth, sparse.vertices, sparse.faces).mean() > 0.7
+        assert sparse.report["checks"]["volume"] / true_volume > 1.2
     mst = ReconstructConfig(normals=NormalConfig(orientation="mst"))
     with pytest.raises(GeometryError, match=r"reconstructed mesh: check '(watertight|fidelity|manifold3d)' failed"):
         reconstruct_mesh(p, mst)

@@ -5,6 +5,7 @@ Pipeline of paper section II.D, one module per sub-stage::
     outliers.py   density outlier removal (mu - 2 sigma on log kNN density)
     normals.py    PCA normals, MST-consistent, outward (divergence-theorem sign)
     signed_orientation.py  thin walls: signed graph + wall-side priors (default)
+    densify.py    sparse clouds: tangent-disc points up to 16,384 (ours)
     poisson.py    screened Poisson (adobe-lagrange), largest component, small holes
     smoothing.py  Taubin / volume-constrained Laplacian, 20 x 0.3
     optimise.py   Formulas 12-15 by gradient descent in torch (when targets given)
@@ -30,6 +31,7 @@ from paramcad.errors import PointCloudError
 from paramcad.reconstruct.checks import check_mesh, mesh_report, raise_if_failed
 from paramcad.reconstruct.config import (
     CheckConfig,
+    DensifyConfig,
     NormalConfig,
     OptimiseConfig,
     OutlierConfig,
@@ -37,14 +39,16 @@ from paramcad.reconstruct.config import (
     ReconstructConfig,
     SmoothingConfig,
 )
+from paramcad.reconstruct.densify import densify_points
 from paramcad.reconstruct.normals import estimate_normals
 from paramcad.reconstruct.optimise import OptimiseTargets, optimise_mesh
-from paramcad.reconstruct.outliers import density_outlier_mask, validate_points
+from paramcad.reconstruct.outliers import density_outlier_mask, validate_normals, validate_points
 from paramcad.reconstruct.poisson import close_small_holes, largest_component, screened_poisson
 from paramcad.reconstruct.smoothing import smooth_mesh, untangle
 
 __all__ = [
     "CheckConfig",
+    "DensifyConfig",
     "MeshResult",
     "NormalConfig",
     "OptimiseConfig",
@@ -54,6 +58,7 @@ __all__ = [
     "ReconstructConfig",
     "SmoothingConfig",
     "check_mesh",
+    "densify_points",
     "density_outlier_mask",
     "estimate_normals",
     "mesh_report",
@@ -100,7 +105,8 @@ def reconstruct_mesh(
               generator or a sampled ground truth); None estimates them by PCA.
               Given normals are normalised and filtered with the points.
     Returns :class:`MeshResult`. ``report`` keys: ``n_input``, ``n_kept``,
-    ``n_outliers``, ``normals`` (orientation info), ``poisson`` (vertex/face
+    ``n_outliers``, ``normals`` (orientation info), ``n_poisson_input``
+    (points after densification), ``poisson`` (vertex/face
     counts, components, hole filling), ``optimise`` (initial/final terms,
     iterations, converged; or ``"skipped"``), ``smoothing`` (method, guard:
     intersecting pairs found and vertices reverted), ``checks`` (see
@@ -121,13 +127,7 @@ def reconstruct_mesh(
     report["n_input"] = int(pts.shape[0])
     given = None
     if normals is not None:
-        given = validate_points(normals, "normals")
-        if given.shape != pts.shape:
-            raise PointCloudError(f"normals: shape {given.shape} does not match points {pts.shape}")
-        length = np.linalg.norm(given, axis=1, keepdims=True)
-        if (length < 1e-12).any():
-            raise PointCloudError(f"normals: {int((length < 1e-12).sum())} zero-length normals")
-        given = given / length
+        given = validate_normals(normals, pts)
 
     t = time.perf_counter()
     if config.outliers.enabled:
@@ -156,8 +156,17 @@ def reconstruct_mesh(
     seconds["normals"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    dc = config.densify
+    p_in, n_in = pts, nrm
+    if dc.enabled:
+        p_in, n_in = densify_points(pts, nrm, dc.target_points, dc.neighbours, dc.rank,
+                                    dc.radius_factor, dc.max_radius)
+    report["n_poisson_input"] = int(p_in.shape[0])
+    seconds["densify"] = time.perf_counter() - t
+
+    t = time.perf_counter()
     pc = config.poisson
-    v, f = screened_poisson(pts, nrm, pc.depth, pc.point_weight, pc.samples_per_node)
+    v, f = screened_poisson(p_in, n_in, pc.depth, pc.point_weight, pc.samples_per_node)
     prep: dict[str, Any] = {"raw_vertices": int(v.shape[0]), "raw_faces": int(f.shape[0])}
     if pc.keep_largest:
         v, f, cinfo = largest_component(v, f)

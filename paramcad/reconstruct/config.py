@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 __all__ = [
     "OutlierConfig",
     "NormalConfig",
+    "DensifyConfig",
     "PoissonConfig",
     "SmoothingConfig",
     "OptimiseConfig",
@@ -56,6 +57,18 @@ class NormalConfig:
             from paramcad.errors import SpecError
 
             raise SpecError(f"NormalConfig.orientation must be 'signed' or 'mst', got {self.orientation!r}")
+
+
+@dataclass(frozen=True)
+class DensifyConfig:
+    """Tangent-disc densification of sparse clouds before Poisson, :mod:`paramcad.reconstruct.densify` (ours)."""
+
+    enabled: bool = True
+    target_points: int = 16_384   # ours: densify clouds below this many points up to it (2,048 -> x8)
+    neighbours: int = 16          # ours: kNN candidates for the same-side disc radius
+    rank: int = 3                 # ours: the disc reaches 0.6 x the 3rd same-side neighbour
+    radius_factor: float = 0.6    # ours
+    max_radius: float = 3.0       # ours: cap, x median spacing
 
 
 @dataclass(frozen=True)
@@ -124,6 +137,7 @@ class ReconstructConfig:
     min_points: int = 100         # ours: fewer input points raise PointCloudError
     outliers: OutlierConfig = field(default_factory=OutlierConfig)
     normals: NormalConfig = field(default_factory=NormalConfig)
+    densify: DensifyConfig = field(default_factory=DensifyConfig)
     poisson: PoissonConfig = field(default_factory=PoissonConfig)
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     optimise: OptimiseConfig = field(default_factory=OptimiseConfig)

@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 
 from paramcad.errors import PointCloudError
 
-__all__ = ["validate_points", "log_density", "density_outlier_mask"]
+__all__ = ["validate_points", "validate_normals", "log_density", "density_outlier_mask"]
 
 
 def validate_points(points: object, name: str = "points", min_points: int = 1) -> np.ndarray:
@@ -61,6 +61,18 @@ def validate_points(points: object, name: str = "points", min_points: int = 1) -
             f"{name}: {arr.shape[0]} points, at least {min_points} are needed"
         )
     return np.ascontiguousarray(arr)
+
+
+def validate_normals(normals: object, points: np.ndarray) -> np.ndarray:
+    """Return ``normals`` as unit ``(n, 3) float64`` rows matching ``points`` or raise
+    :class:`PointCloudError` (non-finite, wrong shape, zero length)."""
+    arr = validate_points(normals, "normals")
+    if arr.shape != points.shape:
+        raise PointCloudError(f"normals: shape {arr.shape} does not match points {points.shape}")
+    length = np.linalg.norm(arr, axis=1, keepdims=True)
+    if (length < 1e-12).any():
+        raise PointCloudError(f"normals: {int((length < 1e-12).sum())} zero-length normals")
+    return arr / length
 
 
 def log_density(points: np.ndarray, k: int = 16) -> np.ndarray:
