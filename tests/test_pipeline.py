@@ -366,7 +366,8 @@ def test_summary_shares_and_table():
 
     ok = dict(watertight=True, valid_solid=True, gmsh_ok=True, n_patches=120, hausdorff=0.04, hausdorff_ok=True,
               to_truth={"mean": 0.1, "max": 0.5}, floor_chamfer=1.0, seconds={"mesh": 2.0, "brep": 6.0},
-              normal_sign_ok=0.9, mesh_genus=0.0, mesh_to_truth={"mean": 0.2, "max": 0.9})
+              normal_sign_ok=0.9, mesh_genus=0.0, mesh_to_truth={"mean": 0.2, "max": 0.9},
+              truth_to_mesh={"mean": 0.3, "max": 1.2}, mesh_faces=5000)
     recs = [_rec("a", 2048, **ok), _rec("a", 2048, stage_failed="mesh", seconds={"mesh": 1.0}),
             _rec("a", 2048, **{**ok, "hausdorff": 0.2, "hausdorff_ok": False, "n_patches": 300}),
             _rec("b", 2048, stage_failed="timeout"), _rec("a", 25000, **ok)]
@@ -376,11 +377,22 @@ def test_summary_shares_and_table():
     assert a["patches_median"] == 210 and a["patches_max"] == 300 and a["s_total"] == 8.0
     assert a["failures"] == "mesh 1"
     assert a["normals_ok"] == 0.9 and a["genus_median"] == 0.0 and a["mesh_truth_mean"] == 0.2
+    assert a["truth_mesh_mean"] == 0.3 and a["mesh_faces"] == 5000
     every = rows[("all", 2048)]
     assert every["parts"] == 4 and every["valid_solid"] == 0.5 and every["failures"] == "mesh 1, timeout 1"
     assert rows[("all", 25000)]["parts"] == 1
     table = markdown(summarise(recs))
     assert table.count("\n") == 2 + len(rows) and "| a | 2048 | 3 | 67% | 67% | 33% |" in table
+    assert "| 5000 | 0.200 / 0.300 |" in table
+
+
+def test_mesh_only_case_measures_both_directions_and_stops(tmp_path):
+    from paramcad.benchmarks.reconstruct import run_case
+
+    rec = run_case("mounting_bracket", 4000, 2048, tmp_path, mesh_only=True)
+    assert rec["mesh_only"] and rec["watertight"] and rec.get("n_patches") is None
+    assert 0 < rec["mesh_to_truth"]["mean"] < 1.0 and 0 < rec["truth_to_mesh"]["mean"] < 1.0
+    assert rec["mesh_faces"] > 0 and "brep" not in rec["seconds"] and not (tmp_path / "step").exists()
 
 
 def _sleeper(args, path):
@@ -438,7 +450,7 @@ def test_a_crash_keeps_the_stages_that_finished(tmp_path, monkeypatch):
     import paramcad.benchmarks.reconstruct as bench
     from paramcad.io.atomic import write_json_atomic
 
-    def crashing(family, seed, n, out, given, partial=None):
+    def crashing(family, seed, n, out, given, partial=None, mesh_only=False, densify=True):
         write_json_atomic(partial, {**_rec(family, n, watertight=True, mesh_genus=3.0), "running": "brep"})
         raise RuntimeError("tessellation failed")
 

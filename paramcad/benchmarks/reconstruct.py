@@ -10,15 +10,17 @@ runs in a child process with a wall-clock limit and writes its own JSON
 recorded, not lost.
 
 Per case: the share of estimated normals on the true side, the mesh's genus
-(handles; the families have few) and its one-sided distance to the true
-surface, watertight (the reconstruct stage's checks all pass), valid closed
+(handles; the families have few), its face count and its distances to the
+true surface both ways (mesh -> truth: how far the mesh strays; truth -> mesh:
+what it misses, e.g. a torn thin wall), watertight (the reconstruct stage's checks all pass), valid closed
 solid (BRepCheck valid, one solid, closed, no free edges), Hausdorff(B-Rep,
 mesh) <= 0.05 mm, patch counts, the one-sided distance from the B-Rep to the
 family's true surface (samples on the B-Rep tessellation -> exact distance to
 a fine tessellation of the ground truth) beside the Chamfer sampling floor at
 that size (:func:`paramcad.metrics.sampling_floor_mesh`), whether gmsh (a
 second STEP reader with its own OCCT) imports the written STEP as a volume,
-and seconds per stage.
+and seconds per stage. ``--mesh-only`` stops after the mesh stage (its cases
+are stored apart, with a ``-mesh`` suffix).
 """
 
 from __future__ import annotations
@@ -51,6 +53,9 @@ def register(bsub: argparse._SubParsersAction) -> None:
     s.add_argument("--families", nargs="*", default=None, help="subset of families (default: all)")
     s.add_argument("--timeout", type=float, default=600.0, help="seconds per case before it is recorded as timed out")
     s.add_argument("--given-normals", action="store_true", help="use the sampled true normals instead of PCA")
+    s.add_argument("--mesh-only", action="store_true", help="stop every case after the mesh stage")
+    s.add_argument("--no-densify", action="store_true",
+                   help="skip the tangent-disc densification of sparse clouds (to measure what it does)")
     s.add_argument("--report-only", action="store_true",
                    help="run no new case: summarise the cases already under --out (e.g. after stopping a run)")
     s.set_defaults(func=_cmd)
@@ -58,7 +63,7 @@ def register(bsub: argparse._SubParsersAction) -> None:
 
 def _cmd(args: argparse.Namespace) -> int:
     result = run_benchmark(args.out, args.per_family, args.points, args.families, args.timeout, args.given_normals,
-                           run_new=not args.report_only)
+                           run_new=not args.report_only, mesh_only=args.mesh_only, densify=not args.no_densify)
     print(result["markdown"])
     return 0
 
@@ -128,10 +133,11 @@ def _truth_distance(brep_solid: Any, gt_v: np.ndarray, gt_f: np.ndarray, seed: i
 
 
 def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_normals: bool = False,
-             partial: str | Path | None = None) -> dict[str, Any]:
+             partial: str | Path | None = None, mesh_only: bool = False, densify: bool = True) -> dict[str, Any]:
     """One (part, size): reconstruct, fit, write STEP, check with gmsh, measure distances.
 
     partial : where to write the record so far after each stage (what a time limit keeps).
+    mesh_only : return after the mesh stage's figures; densify : the mesh stage's densification on/off.
     """
     from paramcad.brep import fit_brep
     from paramcad.errors import GeometryError, PointCloudError
@@ -141,6 +147,7 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     from paramcad.sampling import sample_surface, tessellate
 
     rec: dict[str, Any] = {"family": family, "seed": seed, "points": n_points, "given_normals": given_normals,
+                           "mesh_only": mesh_only, "densify": densify,
                            "watertight": False, "valid_solid": False, "hausdorff_ok": False, "gmsh_ok": False,
                            "stage_failed": None, "error": None, "seconds": {}}
     sec = rec["seconds"]
@@ -158,7 +165,10 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
         rec["normal_orientation"] = info.get("method", "mst")
     t = time.perf_counter()
     try:
-        mesh = reconstruct_mesh(pts, normals=nrm if given_normals else None)
+        from paramcad.reconstruct import DensifyConfig, ReconstructConfig
+
+        config = ReconstructConfig(densify=DensifyConfig(enabled=densify))
+        mesh = reconstruct_mesh(pts, config, normals=nrm if given_normals else None)
     except (GeometryError, PointCloudError) as exc:
         sec["mesh"] = time.perf_counter() - t
         rec.update(stage_failed="mesh", error=str(exc)[:300])
@@ -168,6 +178,9 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     rec["mesh_faces"] = int(len(mesh.faces))
     rec["mesh_genus"] = (2 - int(mesh.report["checks"]["euler"])) / 2  # one component: handles
     rec["mesh_to_truth"] = _surface_distance(mesh.vertices, mesh.faces, gt_v, gt_f, seed)
+    rec["truth_to_mesh"] = _surface_distance(gt_v, gt_f, mesh.vertices, mesh.faces, seed)
+    if mesh_only:
+        return rec
     if partial is not None:
         from paramcad.io.atomic import write_json_atomic
 
@@ -209,7 +222,8 @@ def _child(args: tuple, path: str) -> None:
     from paramcad.io.atomic import write_json_atomic
 
     try:
-        rec = run_case(*args, partial=path + ".partial")
+        flags = dict(zip(("mesh_only", "densify"), args[5:]))
+        rec = run_case(*args[:5], partial=path + ".partial", **flags)
     except Exception as exc:  # recorded per case: the benchmark reports crashes, it does not hide them
         rec = {"family": args[0], "seed": args[1], "points": args[2],
                "watertight": False, "valid_solid": False, "hausdorff_ok": False, "gmsh_ok": False, "seconds": {}}
@@ -255,10 +269,13 @@ def run_with_limit(target: Any, args: tuple, path: Path, timeout: float) -> dict
 
 def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = (2048, 25000),
                   families: Sequence[str] | None = None, timeout: float = 600.0,
-                  given_normals: bool = False, progress: bool = True, run_new: bool = True) -> dict[str, Any]:
+                  given_normals: bool = False, progress: bool = True, run_new: bool = True,
+                  mesh_only: bool = False, densify: bool = True) -> dict[str, Any]:
     """Run (or resume) the benchmark; write results.json, results.md and results.png under ``out``.
 
     run_new=False runs no case and summarises the per-case results already there.
+    mesh_only : stop every case after the mesh stage (results-mesh.* and ``-mesh`` cases).
+    densify=False : the mesh stage without densification (``-nodensify`` cases and results).
     """
     from tqdm import tqdm
 
@@ -267,7 +284,7 @@ def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = 
     out = Path(out)
     (out / "cases").mkdir(parents=True, exist_ok=True)
     _preload()
-    tag = "-given" if given_normals else ""
+    tag = ("-given" if given_normals else "") + ("" if densify else "-nodensify") + ("-mesh" if mesh_only else "")
     # round-robin (part index, size, family): a run stopped early still covers every family and size
     ev = evaluation_set(per_family, families)
     n_fam = len({f for f, _ in ev})
@@ -283,16 +300,20 @@ def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = 
             continue
         if not run_new:
             continue
-        records.append(run_with_limit(_child, (fam, seed, n, str(out), given_normals), path, timeout))
+        records.append(run_with_limit(_child, (fam, seed, n, str(out), given_normals, mesh_only, densify),
+                                      path, timeout))
     rows = summarise(records)
     text = markdown(rows)
-    write_json_atomic(out / "results.json", {"records": records, "summary": rows, "targets": TARGETS,
-                                             "per_family": per_family, "sizes": list(sizes),
-                                             "given_normals": given_normals, "timeout_s": timeout,
-                                             "cases_done": len(records), "cases_planned": len(cases),
-                                             "wall_seconds_this_run": time.perf_counter() - wall})
-    write_text_atomic(out / "results.md", text)
-    _plot(records, out / "results.png")
+    name = "results" + ("" if densify else "-nodensify") + ("-mesh" if mesh_only else "")
+    write_json_atomic(out / f"{name}.json", {"records": records, "summary": rows, "targets": TARGETS,
+                                              "per_family": per_family, "sizes": list(sizes),
+                                              "given_normals": given_normals, "mesh_only": mesh_only,
+                                              "densify": densify,
+                                              "timeout_s": timeout, "cases_done": len(records),
+                                              "cases_planned": len(cases),
+                                              "wall_seconds_this_run": time.perf_counter() - wall})
+    write_text_atomic(out / f"{name}.md", text)
+    _plot(records, out / f"{name}.png")
     return {"summary": rows, "markdown": text, "records": records}
 
 
@@ -332,6 +353,8 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "normals_ok": _median(r.get("normal_sign_ok") for r in recs),
             "genus_median": _median(r.get("mesh_genus") for r in recs),
             "mesh_truth_mean": _median(r["mesh_to_truth"]["mean"] for r in recs if "mesh_to_truth" in r),
+            "truth_mesh_mean": _median(r["truth_to_mesh"]["mean"] for r in recs if "truth_to_mesh" in r),
+            "mesh_faces": _median(r.get("mesh_faces") for r in recs),
             "s_mesh": _median(r["seconds"].get("mesh") for r in recs),
             "s_brep": _median(r["seconds"].get("brep") for r in done),
             "s_total": _median(total),
@@ -348,9 +371,9 @@ def markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     """The results table (Markdown)."""
     head = ("| family | points | parts | watertight | valid closed solid | Hausdorff ≤ 0.05 | gmsh import | "
             "patches median / max | Hausdorff median mm | B-Rep→truth mean / max mm (median) | "
-            "Chamfer floor mm | normal signs right (median) | mesh genus (median) | mesh→truth mean mm (median) | "
-            "s mesh / B-Rep / total (median) | failed at |")
-    lines = [head, "|" + "---|" * 16]
+            "Chamfer floor mm | normal signs right (median) | mesh genus (median) | mesh faces (median) | "
+            "mesh→truth / truth→mesh mean mm (median) | s mesh / B-Rep / total (median) | failed at |")
+    lines = [head, "|" + "---|" * 17]
     for r in rows:
         pct = lambda k: _f(100 * r[k], ".0f") + "%"  # noqa: E731
         lines.append(
@@ -358,7 +381,8 @@ def markdown(rows: Sequence[Mapping[str, Any]]) -> str:
             f"{pct('hausdorff_ok')} | {pct('gmsh_ok')} | {_f(r['patches_median'], '.0f')} / "
             f"{_f(r['patches_max'], '.0f')} | {_f(r['hausdorff_median'], '.3f')} | "
             f"{_f(r['to_truth_mean'], '.3f')} / {_f(r['to_truth_max'], '.3f')} | {_f(r['floor_chamfer'], '.2f')} | "
-            f"{_f(r['normals_ok'], '.3f')} | {_f(r['genus_median'], '.1f')} | {_f(r['mesh_truth_mean'], '.3f')} | "
+            f"{_f(r['normals_ok'], '.3f')} | {_f(r['genus_median'], '.1f')} | {_f(r['mesh_faces'], '.0f')} | "
+            f"{_f(r['mesh_truth_mean'], '.3f')} / {_f(r.get('truth_mesh_mean'), '.3f')} | "
             f"{_f(r['s_mesh'], '.1f')} / {_f(r['s_brep'], '.1f')} / {_f(r['s_total'], '.1f')} | {r['failures']} |")
     return "\n".join(lines) + "\n"
 
