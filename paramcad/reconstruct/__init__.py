@@ -7,6 +7,7 @@ Pipeline of paper section II.D, one module per sub-stage::
     signed_orientation.py  thin walls: signed graph + wall-side priors (default)
     densify.py    sparse clouds: tangent-disc points up to 16,384 (ours)
     poisson.py    screened Poisson (adobe-lagrange), largest component, small holes
+    handles.py    cut and cap small handles (tunnels through thin walls; ours)
     smoothing.py  Taubin / volume-constrained Laplacian, 20 x 0.3
     optimise.py   Formulas 12-15 by gradient descent in torch (when targets given)
     checks.py     watertight + manifold (trimesh process=False, manifold3d),
@@ -32,6 +33,7 @@ from paramcad.reconstruct.checks import check_mesh, mesh_report, raise_if_failed
 from paramcad.reconstruct.config import (
     CheckConfig,
     DensifyConfig,
+    HandleConfig,
     NormalConfig,
     OptimiseConfig,
     OutlierConfig,
@@ -40,6 +42,7 @@ from paramcad.reconstruct.config import (
     SmoothingConfig,
 )
 from paramcad.reconstruct.densify import densify_points
+from paramcad.reconstruct.handles import remove_small_handles
 from paramcad.reconstruct.normals import estimate_normals
 from paramcad.reconstruct.optimise import OptimiseTargets, optimise_mesh
 from paramcad.reconstruct.outliers import density_outlier_mask, validate_normals, validate_points
@@ -49,6 +52,7 @@ from paramcad.reconstruct.smoothing import smooth_mesh, untangle
 __all__ = [
     "CheckConfig",
     "DensifyConfig",
+    "HandleConfig",
     "MeshResult",
     "NormalConfig",
     "OptimiseConfig",
@@ -64,6 +68,7 @@ __all__ = [
     "mesh_report",
     "optimise_mesh",
     "reconstruct_mesh",
+    "remove_small_handles",
     "screened_poisson",
     "smooth_mesh",
 ]
@@ -107,7 +112,8 @@ def reconstruct_mesh(
     Returns :class:`MeshResult`. ``report`` keys: ``n_input``, ``n_kept``,
     ``n_outliers``, ``normals`` (orientation info), ``n_poisson_input``
     (points after densification), ``poisson`` (vertex/face
-    counts, components, hole filling), ``optimise`` (initial/final terms,
+    counts, components, hole filling), ``handles`` (genus before / after,
+    loops cut, the loop limit in mm; or ``"skipped"``), ``optimise`` (initial/final terms,
     iterations, converged; or ``"skipped"``), ``smoothing`` (method, guard:
     intersecting pairs found and vertices reverted), ``checks`` (see
     :func:`mesh_report`), ``seconds`` (per sub-stage and ``total``).
@@ -176,6 +182,19 @@ def reconstruct_mesh(
         prep.update(hinfo)
     seconds["poisson"] = time.perf_counter() - t
     report["poisson"] = prep
+
+    t = time.perf_counter()
+    hc = config.handles
+    if hc.enabled:
+        from scipy.spatial import cKDTree
+
+        spacing = float(np.median(cKDTree(pts).query(pts, 2)[0][:, 1]))
+        v, f, hinfo = remove_small_handles(v, f, hc.loop_factor * spacing, hc.rounds,
+                                           max_area_lost=hc.max_area_lost)
+        report["handles"] = {**hinfo, "max_loop_mm": hc.loop_factor * spacing}
+    else:
+        report["handles"] = "skipped"
+    seconds["handles"] = time.perf_counter() - t
 
     t = time.perf_counter()
     sc = config.smoothing

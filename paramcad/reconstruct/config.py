@@ -26,6 +26,7 @@ __all__ = [
     "NormalConfig",
     "DensifyConfig",
     "PoissonConfig",
+    "HandleConfig",
     "SmoothingConfig",
     "OptimiseConfig",
     "CheckConfig",
@@ -80,6 +81,16 @@ class PoissonConfig:
     samples_per_node: float = 1.5  # Kazhdan's default
     keep_largest: bool = True     # keep the largest connected component
     close_holes_max: int = 64     # ours: fill holes of <= 64 boundary vertices (0 = off)
+
+
+@dataclass(frozen=True)
+class HandleConfig:
+    """Removal of small handles (Poisson's tunnels through thin walls), :mod:`paramcad.reconstruct.handles` (ours)."""
+
+    enabled: bool = True
+    loop_factor: float = 8.0      # ours: cut loops (through a seed) up to 8 x the points' median spacing
+    rounds: int = 3               # ours: search-and-cut rounds
+    max_area_lost: float = 0.01   # ours: a round may drop at most 1 % of the area (cut-off capsules)
 
 
 @dataclass(frozen=True)
@@ -139,6 +150,7 @@ class ReconstructConfig:
     normals: NormalConfig = field(default_factory=NormalConfig)
     densify: DensifyConfig = field(default_factory=DensifyConfig)
     poisson: PoissonConfig = field(default_factory=PoissonConfig)
+    handles: HandleConfig = field(default_factory=HandleConfig)
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     optimise: OptimiseConfig = field(default_factory=OptimiseConfig)
     checks: CheckConfig = field(default_factory=CheckConfig)
