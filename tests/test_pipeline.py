@@ -367,7 +367,7 @@ def test_summary_shares_and_table():
     ok = dict(watertight=True, valid_solid=True, gmsh_ok=True, n_patches=120, hausdorff=0.04, hausdorff_ok=True,
               to_truth={"mean": 0.1, "max": 0.5}, floor_chamfer=1.0, seconds={"mesh": 2.0, "brep": 6.0},
               normal_sign_ok=0.9, mesh_genus=0.0, mesh_to_truth={"mean": 0.2, "max": 0.9},
-              truth_to_mesh={"mean": 0.3, "max": 1.2}, mesh_faces=5000)
+              truth_to_mesh={"mean": 0.3, "max": 1.2}, mesh_faces=5000, mesh_genus_poisson=4.0, true_genus=1)
     recs = [_rec("a", 2048, **ok), _rec("a", 2048, stage_failed="mesh", seconds={"mesh": 1.0}),
             _rec("a", 2048, **{**ok, "hausdorff": 0.2, "hausdorff_ok": False, "n_patches": 300}),
             _rec("b", 2048, stage_failed="timeout"), _rec("a", 25000, **ok)]
@@ -383,7 +383,7 @@ def test_summary_shares_and_table():
     assert rows[("all", 25000)]["parts"] == 1
     table = markdown(summarise(recs))
     assert table.count("\n") == 2 + len(rows) and "| a | 2048 | 3 | 67% | 67% | 33% |" in table
-    assert "| 5000 | 0.200 / 0.300 |" in table
+    assert "| 5000 | 0.200 / 0.300 |" in table and "| 4.0 / 0.0 / 1.0 |" in table
 
 
 def test_mesh_only_case_measures_both_directions_and_stops(tmp_path):
@@ -393,6 +393,7 @@ def test_mesh_only_case_measures_both_directions_and_stops(tmp_path):
     assert rec["mesh_only"] and rec["watertight"] and rec.get("n_patches") is None
     assert 0 < rec["mesh_to_truth"]["mean"] < 1.0 and 0 < rec["truth_to_mesh"]["mean"] < 1.0
     assert rec["mesh_faces"] > 0 and "brep" not in rec["seconds"] and not (tmp_path / "step").exists()
+    assert rec["true_genus"] == 3 and rec["mesh_genus_poisson"] >= rec["mesh_genus"]  # its three holes
 
 
 def _sleeper(args, path):

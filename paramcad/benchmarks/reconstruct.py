@@ -9,8 +9,9 @@ runs in a child process with a wall-clock limit and writes its own JSON
 (atomically), so a rerun skips what is done and a hung or crashed case is
 recorded, not lost.
 
-Per case: the share of estimated normals on the true side, the mesh's genus
-(handles; the families have few), its face count and its distances to the
+Per case: the share of estimated normals on the true side, the genus (handles)
+of the Poisson mesh, of the final mesh (after small handles are cut) and of the
+true part, the mesh's face count and its distances to the
 true surface both ways (mesh -> truth: how far the mesh strays; truth -> mesh:
 what it misses, e.g. a torn thin wall), watertight (the reconstruct stage's checks all pass), valid closed
 solid (BRepCheck valid, one solid, closed, no free edges), Hausdorff(B-Rep,
@@ -154,6 +155,9 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     t = time.perf_counter()
     solid = ground_truth_solid(family, seed)
     gt_v, gt_f = tessellate(solid, deflection=GT_DEFLECTION)
+    from paramcad.reconstruct.handles import genus
+
+    rec["true_genus"] = genus(gt_v, gt_f)
     pts, nrm, _ = sample_surface(gt_v, gt_f, n_points, np.random.default_rng(seed))
     rec["floor_chamfer"] = sampling_floor_mesh(gt_v, gt_f, n_points, trials=3, seed=seed)[0]
     sec["ground_truth"] = time.perf_counter() - t
@@ -177,6 +181,9 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     rec["watertight"] = not mesh.report["checks"]["failed"]
     rec["mesh_faces"] = int(len(mesh.faces))
     rec["mesh_genus"] = (2 - int(mesh.report["checks"]["euler"])) / 2  # one component: handles
+    handles = mesh.report.get("handles")
+    if isinstance(handles, dict):  # the genus Poisson gave, before small handles were cut
+        rec["mesh_genus_poisson"] = handles["genus_before"]
     rec["mesh_to_truth"] = _surface_distance(mesh.vertices, mesh.faces, gt_v, gt_f, seed)
     rec["truth_to_mesh"] = _surface_distance(gt_v, gt_f, mesh.vertices, mesh.faces, seed)
     if mesh_only:
@@ -352,6 +359,8 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "floor_chamfer": _median(r.get("floor_chamfer") for r in recs),
             "normals_ok": _median(r.get("normal_sign_ok") for r in recs),
             "genus_median": _median(r.get("mesh_genus") for r in recs),
+            "genus_poisson_median": _median(r.get("mesh_genus_poisson") for r in recs),
+            "true_genus_median": _median(r.get("true_genus") for r in recs),
             "mesh_truth_mean": _median(r["mesh_to_truth"]["mean"] for r in recs if "mesh_to_truth" in r),
             "truth_mesh_mean": _median(r["truth_to_mesh"]["mean"] for r in recs if "truth_to_mesh" in r),
             "mesh_faces": _median(r.get("mesh_faces") for r in recs),
@@ -371,7 +380,7 @@ def markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     """The results table (Markdown)."""
     head = ("| family | points | parts | watertight | valid closed solid | Hausdorff ≤ 0.05 | gmsh import | "
             "patches median / max | Hausdorff median mm | B-Rep→truth mean / max mm (median) | "
-            "Chamfer floor mm | normal signs right (median) | mesh genus (median) | mesh faces (median) | "
+            "Chamfer floor mm | normal signs right (median) | genus: Poisson / mesh / true (median) | mesh faces (median) | "
             "mesh→truth / truth→mesh mean mm (median) | s mesh / B-Rep / total (median) | failed at |")
     lines = [head, "|" + "---|" * 17]
     for r in rows:
@@ -381,7 +390,8 @@ def markdown(rows: Sequence[Mapping[str, Any]]) -> str:
             f"{pct('hausdorff_ok')} | {pct('gmsh_ok')} | {_f(r['patches_median'], '.0f')} / "
             f"{_f(r['patches_max'], '.0f')} | {_f(r['hausdorff_median'], '.3f')} | "
             f"{_f(r['to_truth_mean'], '.3f')} / {_f(r['to_truth_max'], '.3f')} | {_f(r['floor_chamfer'], '.2f')} | "
-            f"{_f(r['normals_ok'], '.3f')} | {_f(r['genus_median'], '.1f')} | {_f(r['mesh_faces'], '.0f')} | "
+            f"{_f(r['normals_ok'], '.3f')} | {_f(r.get('genus_poisson_median'), '.1f')} / {_f(r['genus_median'], '.1f')} / "
+            f"{_f(r.get('true_genus_median'), '.1f')} | {_f(r['mesh_faces'], '.0f')} | "
             f"{_f(r['mesh_truth_mean'], '.3f')} / {_f(r.get('truth_mesh_mean'), '.3f')} | "
             f"{_f(r['s_mesh'], '.1f')} / {_f(r['s_brep'], '.1f')} / {_f(r['s_total'], '.1f')} | {r['failures']} |")
     return "\n".join(lines) + "\n"
