@@ -478,8 +478,9 @@ def _corner_tangents(
 _CROSS_T = 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, 49))  # dense near the ends
 
 
-def _uv_polyline(fg: FaceGeometry, cf: CurveFit) -> np.ndarray:
-    uv = fg.to_uv(cf(_CROSS_T))
+def _uv_polyline(fg: FaceGeometry, cf: CurveFit, xyz: np.ndarray | None = None) -> np.ndarray:
+    """The curve at ``_CROSS_T`` in the face's parameter plane (``xyz``: those points, if known)."""
+    uv = fg.to_uv(cf(_CROSS_T) if xyz is None else xyz)
     if fg.kind == "cylinder":
         uv[:, 0] = np.unwrap(uv[:, 0])
     return uv
@@ -514,12 +515,16 @@ def _segments_cross(p: np.ndarray, q: np.ndarray) -> bool:
 def wire_crossings(seg: Segmentation, faces: tuple[FaceGeometry, ...] | list[FaceGeometry], curves: list[CurveFit]) -> set[tuple[int, int]]:
     """Pairs of border ids whose curves cross in the parameter plane of a face they bound."""
     out: set[tuple[int, int]] = set()
+    xyz: dict[int, np.ndarray] = {}  # every border bounds two faces: evaluate it once
     for p, loop in enumerate(seg.loops):
         if len(loop) < 2:
             continue
         fg = faces[p]
         ids = [b for b, _ in loop]
-        polys = [_uv_polyline(fg, curves[b]) for b in ids]
+        for b in ids:
+            if b not in xyz:
+                xyz[b] = curves[b](_CROSS_T)
+        polys = [_uv_polyline(fg, curves[b], xyz[b]) for b in ids]
         if fg.kind == "cylinder":  # one branch of the angle for the whole loop
             ref = polys[0][0, 0]
             polys = [q + np.array([2 * np.pi * np.round((ref - q[0, 0]) / (2 * np.pi)), 0.0]) for q in polys]

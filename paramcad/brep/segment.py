@@ -355,7 +355,10 @@ def _kmeans(
         if not new:
             break
         seeds.extend(new)
-        dist = np.minimum(dist, dijkstra(graph, indices=new, min_only=True))
+        # a face can only get closer to a new seed than the seed's own distance to the old ones
+        # (its group's maximum): a limited search gives the same minimum, far faster
+        limit = float(dist[new].max())
+        dist = np.minimum(dist, dijkstra(graph, indices=new, min_only=True, limit=limit))
     seeds_arr = np.array(seeds, dtype=np.int64)
     cell = np.zeros(len(faces), dtype=np.int64)
     for it in range(config.lloyd_iterations + 1):
