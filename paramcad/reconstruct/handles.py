@@ -34,11 +34,9 @@ sampling can resolve. Pure numpy/scipy.
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import breadth_first_order, dijkstra
 
 __all__ = ["genus", "small_handle_loops", "cut_loops", "cap_cuts", "remove_small_handles"]
 
@@ -106,30 +104,23 @@ def _region_loops(
     # an edge is a tree edge when one end is the other's predecessor
     tree |= (pred[a] == b) | (pred[b] == a)
     # cotree: BFS over faces through non-tree edges; boundary edges join the outside node (id n_f)
-    owners: list[list[int]] = [[] for _ in range(n_e)]
-    for i in range(n_f):
-        for k in range(3):
-            owners[local_e[i, k]].append(i)
-    outside = n_f
-    adj: list[list[tuple[int, int]]] = [[] for _ in range(n_f + 1)]
-    for e_i in range(n_e):
-        if tree[e_i]:
-            continue
-        o = owners[e_i]
-        u, v = (o[0], outside) if len(o) == 1 else (o[0], o[1])
-        adj[u].append((v, e_i))
-        adj[v].append((u, e_i))
-    seen = np.zeros(n_f + 1, dtype=bool)
+    flat_e = local_e.reshape(-1)
+    face_of = np.repeat(np.arange(n_f), 3)
+    order = np.argsort(flat_e, kind="stable")
+    first = np.searchsorted(flat_e[order], np.arange(n_e))
+    own1 = face_of[order[first]]
+    own2 = np.where(count == 2, face_of[order[np.minimum(first + 1, len(order) - 1)]], n_f)
+    free = np.flatnonzero(~tree)
+    lo, hi = np.minimum(own1[free], own2[free]), np.maximum(own1[free], own2[free])
+    key = lo * (n_f + 1) + hi
+    ukey, upos = np.unique(key, return_index=True)  # parallel dual edges: the first one may join the tree
+    ue = free[upos]
+    dual = coo_matrix((np.ones(len(ukey)), (ukey // (n_f + 1), ukey % (n_f + 1))), shape=(n_f + 1, n_f + 1))
+    _, dpred = breadth_first_order(dual.tocsr(), n_f, directed=False, return_predecessors=True)
+    node = np.flatnonzero(dpred >= 0)
+    tkey = np.minimum(node, dpred[node]) * (n_f + 1) + np.maximum(node, dpred[node])
     cotree = np.zeros(n_e, dtype=bool)
-    queue = deque([outside])
-    seen[outside] = True
-    while queue:
-        u = queue.popleft()
-        for v, e_i in adj[u]:
-            if not seen[v]:
-                seen[v] = True
-                cotree[e_i] = True
-                queue.append(v)
+    cotree[ue[np.searchsorted(ukey, tkey)]] = True
     loops = []
     for e_i in np.flatnonzero(~tree & ~cotree):
         u, v = int(a[e_i]), int(b[e_i])
@@ -245,44 +236,43 @@ def cap_cuts(
     """Close both holes of every cut with a fan around a new centre vertex (no chord between loop
     vertices, so no edge is doubled), shift each cap with its loop by 0.3 loop edges towards its own
     side and relax them (``relax`` Laplacian steps of 0.5 on those vertices only), so that the two
-    caps of a cut do not touch.
+    caps of a cut do not touch. (Concentric rings instead of one fan were tried: more crossings
+    refused, genus 7 -> 12 left on a motor can, and slower checks.)
     Returns (vertices, faces, owner): owner (V,) int, the index into ``loops`` of the loop a
     vertex (on it, its copy or a cap centre) belongs to, else -1."""
     base = np.asarray(vertices, dtype=np.float64)
     v = [base]
     f = [np.asarray(faces, dtype=np.int64)]
     n = len(base)
-    moving = []
-    owned: list[tuple[np.ndarray, int]] = []
+    owned: list[np.ndarray] = []
+    owners: list[int] = []
     for j, _, _, first_copy in sides:
         left = np.asarray(loops[j], dtype=np.int64)
         right = first_copy + np.arange(len(left))
         for ring, flip in ((left, True), (right, False)):
             centre = n
             n += 1
-            owned.append((np.r_[ring, centre], j))
             v.append(base[ring].mean(axis=0, keepdims=True))
             nxt = np.roll(ring, -1)
-            tri = np.stack([nxt, ring, np.full_like(ring, centre)], axis=1) if flip else \
-                np.stack([ring, nxt, np.full_like(ring, centre)], axis=1)
-            f.append(tri)
-            moving.append(np.r_[ring, centre])
+            fan = np.stack([nxt, ring, np.full_like(ring, centre)], axis=1)
+            f.append(fan if flip else fan[:, ::-1])
+            owned.append(np.r_[ring, centre])
+            owners.append(j)
     V, F = np.vstack(v), np.vstack(f)
     owner = -np.ones(len(V), dtype=np.int64)
-    for ids, j in owned:
+    for ids, j in zip(owned, owners):
         owner[ids] = j
-    if not moving:
+    if not owned:
         return V, F, owner
-    mv = np.unique(np.concatenate(moving))
+    mv = np.unique(np.concatenate(owned))
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     e = np.unique(np.sort(e, axis=1), axis=0)
     a = coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
                    shape=(len(V), len(V))).tocsr()
     deg = np.asarray(a.sum(axis=1)).ravel()
-    for ids, _ in owned:  # shift each cap as a whole towards its own side: the two caps never touch
+    for ids in owned:  # shift each cap as a whole towards its own side: the two caps of a cut never touch
         ring = ids[:-1]
-        pull = (a[ring] @ V) / deg[ring, None] - V[ring]
-        d = pull.mean(axis=0)
+        d = ((a[ring] @ V) / deg[ring, None] - V[ring]).mean(axis=0)
         norm = np.linalg.norm(d)
         if norm > 0:
             step = 0.3 * np.linalg.norm(V[np.roll(ring, -1)] - V[ring], axis=1).mean()
@@ -291,6 +281,30 @@ def cap_cuts(
         avg = (a[mv] @ V) / deg[mv, None]
         V[mv] = 0.5 * V[mv] + 0.5 * avg
     return V, F, owner
+
+
+def _crossing_caps(vertices: np.ndarray, faces: np.ndarray, owner: np.ndarray) -> set[int]:
+    """Loops (ids in ``owner``) whose faces intersect another face of the mesh. Only the faces near
+    the cuts are tested (a ball around each loop), not the whole mesh."""
+    from scipy.spatial import cKDTree
+
+    from paramcad.reconstruct.checks import self_intersecting_pairs
+
+    ids = np.flatnonzero(owner >= 0)
+    if not len(ids):
+        return set()
+    groups = owner[ids]
+    near = np.zeros(len(vertices), dtype=bool)
+    tree = cKDTree(vertices)
+    for j in np.unique(groups):
+        ring = vertices[ids[groups == j]]
+        c = ring.mean(axis=0)
+        near[tree.query_ball_point(c, 1.5 * float(np.linalg.norm(ring - c, axis=1).max()) + 1e-9)] = True
+    sub = np.flatnonzero(near[faces].any(axis=1))
+    pairs = self_intersecting_pairs(vertices, faces[sub])
+    if not len(pairs):
+        return set()
+    return set(owner[faces[sub[pairs.reshape(-1)]]].reshape(-1).tolist()) - {-1}
 
 
 def _largest_piece(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -324,7 +338,6 @@ def remove_small_handles(
     Returns (vertices, faces, info): genus before / after, loops cut / left,
     rounds run, area share dropped.
     """
-    from paramcad.reconstruct.checks import self_intersecting_pairs
     from paramcad.reconstruct.poisson import face_components
 
     v = np.asarray(vertices, dtype=np.float64)
@@ -367,8 +380,7 @@ def remove_small_handles(
             cv, cf, sides = cut_loops(v, f, loops)
         for _attempt in range(3):  # caps that cross the surface: leave their loops uncut, redo the round
             nv, nf, owner = cap_cuts(cv, cf, loops, sides)
-            pairs = self_intersecting_pairs(nv, nf)
-            hit = set(owner[nf[pairs.reshape(-1)]].reshape(-1).tolist()) - {-1} if len(pairs) else set()
+            hit = _crossing_caps(nv, nf, owner)
             if not hit:
                 break
             info["loops_left"] += len(hit)
