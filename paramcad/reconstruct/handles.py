@@ -7,7 +7,7 @@ true 0-15 (``docs/reconstruct.md``). A tunnel is a handle: the B-Rep stage's
 segmentation must cut every patch into discs and raises on them.
 
 How. A tunnel is short around its waist. For seeds spread over the mesh (one
-vertex per cell of a grid of ``radius / 2``):
+vertex per cell of a grid of ``radius / 2``, ``radius = 0.75 max_loop``):
 
 1. The region R: faces whose three vertices are within edge-path distance
    ``radius`` of the seed (``scipy.sparse.csgraph.dijkstra`` with a limit).
@@ -20,16 +20,18 @@ vertex per cell of a grid of ``radius / 2``):
    ancestor, plus the edge.
 3. Loops no longer than ``max_loop`` are kept, shortest first and vertex-
    disjoint; the mesh is cut along each (the faces on the right of the loop
-   get copies of its vertices) and both holes are filled
-   (a fan around a new centre vertex each, pulled apart). A loop
-   whose cut would split the mesh (the waist of a thin peg, not of a tunnel)
-   is left alone.
+   get copies of its vertices) and both holes are capped (a fan around a new
+   centre vertex each, the two caps shifted apart). Loops whose cuts would
+   split the mesh (the waist of a thin peg, a second loop around one tube)
+   and loops whose caps would cross the surface are left alone.
 4. Rounds repeat until no loop is found or ``rounds`` is reached.
 
 Each cut-and-fill lowers the genus by one. Real through-holes of a part are
-handles too: ``max_loop`` (default: 4 x the points' median spacing, set by
-:func:`paramcad.reconstruct.reconstruct_mesh`) keeps holes wider than the
-sampling can resolve. Pure numpy/scipy.
+handles too: ``max_loop`` (default 8 x the points' median spacing,
+``HandleConfig.loop_factor``, set by :func:`paramcad.reconstruct.reconstruct_mesh`)
+keeps holes wider than the sampling can resolve. The loops pass through a
+seed, so a waist w is found when w plus twice the seed's distance to it fits
+``max_loop``. Pure numpy/scipy.
 """
 
 from __future__ import annotations
