@@ -435,9 +435,11 @@ def test_given_normals_are_used_not_replaced():
     p, n, dist = A.sphere(600)
     res = reconstruct_mesh(p, normals=n * 3.0)  # scaled: normalised on the way in
     assert res.report["normals"] == {"source": "given"} and not res.report["checks"]["failed"]
-    assert dist(res.vertices).mean() < 0.3
-    with pytest.raises(GeometryError, match="outward"):  # inward normals give an inside-out surface
-        reconstruct_mesh(p, normals=-n)
+    assert dist(res.vertices).mean() < 0.3 and res.report["poisson"]["inverted"] is False
+    # inward normals give the same surface inside out: it is turned, and the checks pass
+    inv = reconstruct_mesh(p, normals=-n)
+    assert inv.report["poisson"]["inverted"] is True and not inv.report["checks"]["failed"]
+    assert inv.report["checks"]["volume"] == pytest.approx(res.report["checks"]["volume"], rel=0.01)
 
 
 def test_mesh_export_names_must_match_the_format(tmp_path):

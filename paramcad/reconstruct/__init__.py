@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from paramcad.errors import PointCloudError
-from paramcad.reconstruct.checks import check_mesh, mesh_report, raise_if_failed
+from paramcad.reconstruct.checks import check_mesh, mesh_report, raise_if_failed, signed_volume
 from paramcad.reconstruct.config import (
     CheckConfig,
     DensifyConfig,
@@ -112,7 +112,8 @@ def reconstruct_mesh(
     Returns :class:`MeshResult`. ``report`` keys: ``n_input``, ``n_kept``,
     ``n_outliers``, ``normals`` (orientation info), ``n_poisson_input``
     (points after densification), ``poisson`` (vertex/face
-    counts, components, hole filling), ``handles`` (genus before / after,
+    counts, components, hole filling, ``inverted``: the surface came out inside
+    out and its faces were turned), ``handles`` (genus before / after,
     loops cut, the loop limit in mm; or ``"skipped"``), ``optimise`` (initial/final terms,
     iterations, converged; or ``"skipped"``), ``smoothing`` (method, guard:
     intersecting pairs found and vertices reverted), ``checks`` (see
@@ -180,6 +181,12 @@ def reconstruct_mesh(
     if pc.close_holes_max > 0:
         v, f, hinfo = close_small_holes(v, f, pc.close_holes_max)
         prep.update(hinfo)
+    # all normals inward (the outward test of a thin dome can pick the wrong side): Poisson's
+    # level set is the same surface, only inside out. Measured on a hub cap at 2,048 points with
+    # 7 % of the signs right: identical distances to the points, and the checks pass.
+    prep["inverted"] = bool(signed_volume(v, f) < 0)
+    if prep["inverted"]:
+        f = f[:, ::-1].copy()
     seconds["poisson"] = time.perf_counter() - t
     report["poisson"] = prep
 
