@@ -111,3 +111,15 @@ def test_bad_settings_raise():
         densify_points(p, nrm, target_points=0)
     with pytest.raises(ValueError, match="rank"):
         same_side_radii(p, nrm, neighbours=4, rank=5)
+
+
+def test_config_bounds_are_named():
+    from paramcad.errors import SpecError
+    from paramcad.reconstruct import DensifyConfig, HandleConfig
+
+    with pytest.raises(SpecError, match="target_points"):
+        DensifyConfig(target_points=0)
+    with pytest.raises(SpecError, match="radius_factor"):
+        DensifyConfig(radius_factor=-1.0)
+    with pytest.raises(SpecError, match="loop_factor"):
+        HandleConfig(loop_factor=0.0)

@@ -71,6 +71,16 @@ class DensifyConfig:
     radius_factor: float = 0.6    # ours
     max_radius: float = 3.0       # ours: cap, x median spacing
 
+    def __post_init__(self) -> None:
+        from paramcad.errors import SpecError
+
+        if self.target_points < 1 or not 1 <= self.rank <= self.neighbours:
+            raise SpecError(f"DensifyConfig: need target_points >= 1 and 1 <= rank <= neighbours, got "
+                            f"{self.target_points}, {self.rank}, {self.neighbours}")
+        if not (self.radius_factor > 0 and self.max_radius > 0):
+            raise SpecError(f"DensifyConfig: radius_factor and max_radius must be > 0, got "
+                            f"{self.radius_factor}, {self.max_radius}")
+
 
 @dataclass(frozen=True)
 class PoissonConfig:
@@ -91,6 +101,13 @@ class HandleConfig:
     loop_factor: float = 8.0      # ours: cut loops (through a seed) up to 8 x the points' median spacing
     rounds: int = 3               # ours: search-and-cut rounds
     max_area_lost: float = 0.01   # ours: a round may drop at most 1 % of the area (cut-off capsules)
+
+    def __post_init__(self) -> None:
+        from paramcad.errors import SpecError
+
+        if not (self.loop_factor > 0 and self.rounds >= 0 and 0 <= self.max_area_lost < 1):
+            raise SpecError(f"HandleConfig: need loop_factor > 0, rounds >= 0, 0 <= max_area_lost < 1, got "
+                            f"{self.loop_factor}, {self.rounds}, {self.max_area_lost}")
 
 
 @dataclass(frozen=True)
