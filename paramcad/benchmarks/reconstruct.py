@@ -408,7 +408,7 @@ def _plot(records: Sequence[Mapping[str, Any]], path: Path) -> Path:
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
     sizes = sorted({int(r["points"]) for r in records})
-    stages = ["mesh failed", "B-Rep failed", "solid, > 0.05 mm", "solid, ≤ 0.05 mm", "timeout/crash"]
+    stages = ["mesh failed", "B-Rep failed", "B-Rep fitted, > 0.05 mm", "B-Rep fitted, ≤ 0.05 mm", "timeout/crash"]
     for k, n in enumerate(sizes):
         rs = [r for r in records if int(r["points"]) == n]
         counts = [sum(r.get("stage_failed") == "mesh" for r in rs), sum(r.get("stage_failed") == "brep" for r in rs),
