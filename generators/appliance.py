@@ -224,6 +224,9 @@ def _interfaces_knob(p: ControlKnobParams) -> tuple[Interface, ...]:
     if not p.d_flat:
         z = _set_screw_z(p)
         r = p.radius + p.collar_width if p.collar and z < p.collar_height else _r_out(p, z)
+        low, high = _grip_span(p)
+        if p.grip_style == 2 and p.n_grip % 2 == 0 and low <= z <= high:
+            r -= p.grip_depth  # a groove is centred on -x (copies at 360 k / n): the screw enters its floor
         out.append(Interface("hole_axis", "set_screw", (-r, 0.0, z), (1.0, 0.0, 0.0), p.set_screw_radius))
     return tuple(out)
 

@@ -4,7 +4,10 @@ import os
 
 from hypothesis import HealthCheck, settings
 
-settings.register_profile("default", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# "default" is derandomised: CI runs the same examples every time (a failure found by a
+# random search is then reproducible, not a flaky landing); "thorough" searches at random.
+settings.register_profile("default", deadline=None, derandomize=True,
+                          suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("thorough", deadline=None, max_examples=1000,
                           suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile(os.environ.get("PARAMCAD_HYPOTHESIS_PROFILE", "default"))
