@@ -153,7 +153,7 @@ def small_handle_loops(vertices: np.ndarray, faces: np.ndarray, max_loop: float)
     n = len(v)
     graph = coo_matrix((np.r_[lengths, lengths], (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
                        shape=(n, n)).tocsr()
-    radius = 0.75 * max_loop  # a ball of this radius around the nearest seed holds any loop up to max_loop
+    radius = 0.75 * max_loop  # the loops close through the ball's seed; those up to max_loop are kept
     seeds = _seeds(v, 0.5 * radius)
     vf_order, vf_start = _vertex_faces(f, n)
     found: list[tuple[float, list[int]]] = []
