@@ -326,7 +326,7 @@ def _largest_piece(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 def remove_small_handles(
-    vertices: np.ndarray, faces: np.ndarray, max_loop: float, rounds: int = 6, max_hole: int = 256,
+    vertices: np.ndarray, faces: np.ndarray, max_loop: float, rounds: int = 6, max_loop_vertices: int = 256,
     max_area_lost: float = 0.01,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Cut and cap the handles whose waist is at most ``max_loop`` mm (module docstring).
@@ -336,7 +336,7 @@ def remove_small_handles(
     a spanning forest of the pieces stays uncut (the waist of a peg, a second
     loop around the same tube). Loops whose caps intersect the surface are left
     uncut. A round that drops more than ``max_area_lost`` of the area is not
-    applied.
+    applied. Loops of more than ``max_loop_vertices`` vertices are not cut.
     Returns (vertices, faces, info): genus before / after, loops cut / left,
     rounds run, area share dropped.
     """
@@ -344,15 +344,16 @@ def remove_small_handles(
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    info = {"genus_before": genus(v, f), "loops_cut": 0, "loops_left": 0, "rounds": 0, "area_dropped": 0.0}
+    g = genus(v, f)  # the genus of the current (v, f), kept up to date instead of recounted
+    info = {"genus_before": g, "loops_cut": 0, "loops_left": 0, "rounds": 0, "area_dropped": 0.0}
     _, face_edges = _edges(f)
     if (np.bincount(face_edges.reshape(-1)) != 2).any():  # not closed and manifold: genus has no meaning here
-        info.update(genus_after=info["genus_before"], skipped="not a closed manifold mesh")
+        info.update(genus_after=g, skipped="not a closed manifold mesh")
         return v, f, info
     for _ in range(rounds):
-        if genus(v, f) <= 0:
+        if g <= 0:
             break
-        loops = [cyc for _, cyc in small_handle_loops(v, f, max_loop) if len(cyc) <= max_hole]
+        loops = [cyc for _, cyc in small_handle_loops(v, f, max_loop) if len(cyc) <= max_loop_vertices]
         if not loops:
             break
         info["rounds"] += 1
@@ -391,10 +392,11 @@ def remove_small_handles(
         if hit or not loops:
             break
         nv, nf, lost = _largest_piece(nv, nf)
-        if lost > max_area_lost or genus(nv, nf) >= genus(v, f):
+        g_new = genus(nv, nf)
+        if lost > max_area_lost or g_new >= g:
             break
         info["loops_cut"] += len(sides)
         info["area_dropped"] += lost
-        v, f = nv, nf
-    info["genus_after"] = genus(v, f)
+        v, f, g = nv, nf, g_new
+    info["genus_after"] = g
     return v, f, info
