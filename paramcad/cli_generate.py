@@ -31,7 +31,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                          lr=args.lr, seed=args.seed, num_threads=args.threads,
                          time_limit_s=None if args.time_limit is None else args.time_limit * 60.0,
                          val_every=args.val_every, checkpoint_every=args.checkpoint_every,
-                         init_from=args.init_from, warmup_steps=args.warmup_steps)
+                         init_from=args.init_from, warmup_steps=args.warmup_steps,
+                         input_perturbation=args.input_perturbation)
     r = train(cfg, progress=not args.quiet, allow_changes=frozenset(args.allow_change or ()))
     print(json.dumps({"steps": r.steps, "checkpoint": str(r.checkpoint), "history": str(r.history),
                       "seconds": round(r.seconds, 1), "stopped_early": r.stopped_early}))
@@ -105,6 +106,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--warmup-steps", type=int)
     s.add_argument("--init-from", metavar="DIR",
                    help="checkpoint folder whose weights start this run (fine-tuning; ignored on resume)")
+    s.add_argument("--input-perturbation", type=float, metavar="GAMMA",
+                   help="DDPM-IP: train on x_t built from eps + GAMMA xi (Ning et al. 2023 use 0.1; default 0)")
     s.add_argument("--seed", type=int)
     s.add_argument("--threads", type=int, help="torch CPU threads per process")
     s.add_argument("--time-limit", type=float, help="minutes; checkpoint and stop after this")

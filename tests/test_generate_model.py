@@ -362,3 +362,29 @@ def test_tiny_model_training_reduces_loss():
     after = eval_loss()
     print(f"eps-MSE before {before:.3f}, after 50 steps {after:.3f}")
     assert after < 0.7 * before, (before, after)
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.1, 0.5])
+def test_input_perturbation_matches_its_bayes_loss(gamma):
+    """DDPM-IP with x0 = 0: x_t = sigma_t (eps + gamma xi). The Bayes predictor E[eps | x_t] =
+    x_t / (sigma_t (1 + gamma^2)) has eps-MSE gamma^2 / (1 + gamma^2); the plain one, x_t / sigma_t,
+    has gamma^2 (analytic oracles)."""
+    sched = DDPMScheduler()
+    sig = sched._sqrt_1m_ab  # (T,) sigma_t
+
+    def bayes(x, t, c):
+        return x / (sig[t][:, None, None] * (1 + gamma**2))
+
+    def plain(x, t, c):
+        return x / sig[t][:, None, None]
+
+    x0 = torch.zeros(64, 512, 3)
+    for model, want in ((bayes, gamma**2 / (1 + gamma**2)), (plain, gamma**2)):
+        out = denoising_loss(model, sched, x0, generator=torch.Generator().manual_seed(0), input_perturbation=gamma)
+        assert float(out.loss) == pytest.approx(want, abs=0.01 * max(want, 0.01)), (gamma, want)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), True, "0.1"])
+def test_input_perturbation_rejects_bad_values(bad):
+    with pytest.raises(PointCloudError, match="input_perturbation"):
+        denoising_loss(lambda x, t, c: x, DDPMScheduler(), torch.zeros(1, 4, 3), input_perturbation=bad)

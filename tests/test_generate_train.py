@@ -12,7 +12,7 @@ import torch
 
 from paramcad.generate import DenoiserConfig, load_checkpoint
 from paramcad.generate.checkpoint import CheckpointError
-from paramcad.generate.train import TrainConfig, _BatchOrder, _lr_at, load_train_data, train
+from paramcad.generate.train import TrainConfig, _BatchOrder, _check_resume, _lr_at, load_train_data, train
 from paramcad.generate.train_state import STATE_NAME
 
 TINY = DenoiserConfig(width=16, latent_width=32, n_latents=8, latent_layers=1, latent_heads=2, cond_dim=32,
@@ -78,6 +78,8 @@ def test_resume_with_other_settings_or_a_corrupt_state_is_refused(data_dir, tmp_
     train(_cfg(data_dir, out, max_steps=2), progress=False)
     with pytest.raises(CheckpointError, match="other settings.*lr"):
         train(_cfg(data_dir, out, max_steps=4, lr=5e-4), progress=False)
+    with pytest.raises(CheckpointError, match="other settings.*input_perturbation"):
+        train(_cfg(data_dir, out, max_steps=4, input_perturbation=0.1), progress=False)
     # an explicitly allowed change is accepted and recorded
     r = train(_cfg(data_dir, out, max_steps=4, lr=5e-4), progress=False, allow_changes={"lr"})
     assert r.steps == 4
@@ -86,6 +88,24 @@ def test_resume_with_other_settings_or_a_corrupt_state_is_refused(data_dir, tmp_
     state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])
     with pytest.raises(CheckpointError, match="truncated"):
         train(_cfg(data_dir, out, max_steps=6, lr=5e-4), progress=False)
+
+
+def test_a_run_written_before_a_field_existed_resumes_with_its_default(tmp_path):
+    """A state whose config lacks a later field (input_perturbation) was trained with the default."""
+    cfg = _cfg(tmp_path, tmp_path / "run")
+    old = {k: v for k, v in cfg.to_dict().items() if k != "input_perturbation"}
+    assert _check_resume(old, cfg, tmp_path / STATE_NAME) == []
+    with pytest.raises(CheckpointError, match="input_perturbation"):
+        _check_resume(old, replace(cfg, input_perturbation=0.1), tmp_path / STATE_NAME)
+
+
+def test_training_with_input_perturbation_runs_and_learns(data_dir, tmp_path):
+    cfg = _cfg(data_dir, tmp_path / "run", max_steps=60, batch_size=4, lr=3e-3, w_cd=0.0, w_cons=0.0,
+               val_every=1000, checkpoint_every=1000, log_every=10, input_perturbation=0.1)
+    r = train(cfg, progress=False)
+    hist = [h for h in json.loads(r.history.read_text()) if "mse" in h]
+    assert hist[-1]["mse"] < 0.6 * hist[0]["mse"]
+    assert load_checkpoint(r.checkpoint).metadata["train_config"]["input_perturbation"] == 0.1
 
 
 def test_init_from_a_checkpoint_fine_tunes_and_keeps_new_tensors(data_dir, tmp_path):

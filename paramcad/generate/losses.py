@@ -37,20 +37,33 @@ def denoising_loss(
     cond: Condition | None = None,
     generator: torch.Generator | None = None,
     t: torch.Tensor | None = None,
+    input_perturbation: float = 0.0,
 ) -> DenoisingLossOutput:
     """E_{t, eps} || eps - eps_theta(sqrt(ab_t) x0 + sqrt(1 - ab_t) eps, t, c) ||^2 (Ho et al. eq. 14).
 
     x0 : (B, N, 3) clean clouds in model space (mm / coord_scale_mm).
     cond : the (already dropped-out, see ``Condition.drop``) conditions.
     t : optional (B,) timesteps; default uniform over 0..T-1 from ``generator``.
+    input_perturbation : gamma of DDPM-IP (Ning et al. 2023, "Input Perturbation
+        Reduces Exposure Bias in Diffusion Models", eq. 9): the network sees
+        x_t = sqrt(ab_t) x0 + sqrt(1 - ab_t) (eps + gamma xi), xi ~ N(0, I), and
+        still predicts eps, so it learns to pull back x_t that lie a little off
+        the training distribution, as the sampler's own x_t do. 0: plain DDPM.
     """
+    if isinstance(input_perturbation, bool) or not isinstance(input_perturbation, (int, float)) or not (
+            0 <= input_perturbation < float("inf")):
+        raise PointCloudError(f"input_perturbation must be a finite number >= 0, got {input_perturbation!r}")
     if not isinstance(x0, torch.Tensor) or x0.ndim != 3 or x0.shape[-1] != 3:
         raise PointCloudError(f"x0 must be a (B, N, 3) tensor, got {getattr(x0, 'shape', type(x0).__name__)}")
     B = x0.shape[0]
     if t is None:
         t = torch.randint(0, scheduler.num_train_timesteps, (B,), generator=generator).to(x0.device)
     noise = torch.randn(x0.shape, generator=generator).to(x0.device, x0.dtype)
-    x_t = scheduler.add_noise(x0, noise, t)
+    if input_perturbation > 0:
+        xi = torch.randn(x0.shape, generator=generator).to(x0.device, x0.dtype)
+        x_t = scheduler.add_noise(x0, noise + input_perturbation * xi, t)
+    else:
+        x_t = scheduler.add_noise(x0, noise, t)
     eps = model(x_t, t, cond)
     loss = torch.mean((eps - noise) ** 2)
     return DenoisingLossOutput(loss=loss, t=t, x0_hat=scheduler.predict_x0(eps, t, x_t))

@@ -44,7 +44,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +93,8 @@ class TrainConfig:
         (fine-tuning); tensors the model has and the checkpoint lacks (e.g. the
         local blocks of a v2 model started from v1) keep their initialisation.
         Used only when the run has no state yet; a resume continues from its state.
+    input_perturbation : gamma of DDPM-IP (``losses.denoising_loss``; Ning et al. 2023
+        use 0.1); 0 trains plain DDPM (v1).
     """
 
     data: str
@@ -127,6 +129,7 @@ class TrainConfig:
     num_threads: int | None = 1
     time_limit_s: float | None = None
     init_from: str | None = None
+    input_perturbation: float = 0.0
     model: DenoiserConfig = field(default_factory=DenoiserConfig)
 
     def __post_init__(self) -> None:
@@ -137,7 +140,7 @@ class TrainConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name in ("warmup_steps", "cons_start") else 1):
                 raise SpecError(f"TrainConfig.{name} must be a positive int, got {v!r}")
-        for name in ("lr", "lr_min", "weight_decay", "grad_clip", "w_cd", "w_cons"):
+        for name in ("lr", "lr_min", "weight_decay", "grad_clip", "w_cd", "w_cons", "input_perturbation"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise SpecError(f"TrainConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -347,6 +350,8 @@ def _check_resume(saved: dict[str, Any], cfg: TrainConfig, state_path: Path,
             saved = {**saved, "model": DenoiserConfig.from_dict(saved["model"]).to_dict()}
         except (SpecError, TypeError):
             pass
+    # A field added after the run was written has its default value there.
+    saved = {**{f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}, **saved}
     differ = sorted(k for k in now if k not in _RESUMABLE_CHANGES and saved.get(k) != now[k])
     changed = [k for k in differ if k not in allow]
     if changed:
@@ -442,7 +447,7 @@ def train(cfg: TrainConfig, progress: bool = True, allow_changes: frozenset[str]
                                         cfg.p_drop_labels, generator=g)
         for grp in opt.param_groups:
             grp["lr"] = _lr_at(cfg, step)
-        o = denoising_loss(net, scheduler, x0, cond, generator=g)
+        o = denoising_loss(net, scheduler, x0, cond, generator=g, input_perturbation=cfg.input_perturbation)
         loss, parts = o.loss, {"mse": o.loss.item()}
         aux = o.t < cfg.aux_t_max
         if cfg.w_cd > 0 and bool(aux.any()):
