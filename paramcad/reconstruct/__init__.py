@@ -167,7 +167,7 @@ def reconstruct_mesh(
     p_in, n_in = pts, nrm
     if dc.enabled:
         p_in, n_in = densify_points(pts, nrm, dc.target_points, dc.neighbours, dc.rank,
-                                    dc.radius_factor, dc.max_radius)
+                                    dc.radius_factor, dc.max_radius, dc.quadric, dc.max_bend)
     report["n_poisson_input"] = int(p_in.shape[0])
     seconds["densify"] = time.perf_counter() - t
 

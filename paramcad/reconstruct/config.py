@@ -70,6 +70,8 @@ class DensifyConfig:
     rank: int = 3                 # ours: the disc reaches 0.6 x the 3rd same-side neighbour
     radius_factor: float = 0.6    # ours
     max_radius: float = 3.0       # ours: cap, x median spacing
+    quadric: bool = True          # ours: discs on the local quadric, not the tangent plane
+    max_bend: float = 0.5         # ours: rad; steeper quadric fits are scaled back to it
 
     def __post_init__(self) -> None:
         from paramcad.errors import SpecError
@@ -77,9 +79,9 @@ class DensifyConfig:
         if self.target_points < 1 or not 1 <= self.rank <= self.neighbours:
             raise SpecError(f"DensifyConfig: need target_points >= 1 and 1 <= rank <= neighbours, got "
                             f"{self.target_points}, {self.rank}, {self.neighbours}")
-        if not (self.radius_factor > 0 and self.max_radius > 0):
-            raise SpecError(f"DensifyConfig: radius_factor and max_radius must be > 0, got "
-                            f"{self.radius_factor}, {self.max_radius}")
+        if not (self.radius_factor > 0 and self.max_radius > 0 and self.max_bend > 0):
+            raise SpecError(f"DensifyConfig: radius_factor, max_radius and max_bend must be > 0, got "
+                            f"{self.radius_factor}, {self.max_radius}, {self.max_bend}")
 
 
 @dataclass(frozen=True)
