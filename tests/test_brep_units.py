@@ -21,7 +21,7 @@ from paramcad.brep.bspline import (
 from paramcad.brep.assemble import _occ_curve2d, _occ_curve3d, _occ_surface, _pcurve
 from paramcad.brep.fit import fit_geometry
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
-from paramcad.brep.segment import extract_borders, patch_is_disc, segment
+from paramcad.brep.segment import extract_borders, gauss_map_areas, patch_is_disc, scale_normals, segment
 from paramcad.errors import GeometryError
 
 
@@ -82,6 +82,10 @@ def test_config_validation():
     with pytest.raises(ValueError, match="degree_cap"):
         BRepConfig(degree_cap=5)
     assert BRepConfig().inlier_distance == pytest.approx(0.03)
+    with pytest.raises(ValueError, match="patch_budget"):
+        BRepConfig(patch_budget="area")
+    with pytest.raises(ValueError, match="normal_scale"):
+        BRepConfig(normal_scale=-1.0)
 
 
 def test_refine_longest_edges_keeps_the_surface():
@@ -205,6 +209,65 @@ def test_occt_evaluates_our_curves_and_surfaces(sphere_parts):
         q = pc_occ.Value(0.37)
         assert np.allclose([q.X(), q.Y()], pc(np.array([0.37]))[0], atol=1e-9)
         assert isinstance(q, gp_Pnt2d)
+
+
+def _torus(R: float = 30.0, r: float = 10.0, n: int = 96, m: int = 48):
+    m_ = trimesh.creation.torus(major_radius=R, minor_radius=r, major_sections=n, minor_sections=m)
+    return np.asarray(m_.vertices, dtype=np.float64), np.asarray(m_.faces, dtype=np.int64)
+
+
+@pytest.mark.parametrize("radius", [0.0, 2.0, 5.0])
+def test_gauss_map_area_is_the_total_absolute_curvature(radius):
+    """Oracles: integral |K| dA = 4 pi on a convex surface (sphere, box), 8 pi on a torus
+    (4 pi of positive and 4 pi of negative curvature), at any normal scale."""
+    box = trimesh.creation.box(extents=(40.0, 30.0, 20.0)).subdivide().subdivide().subdivide()
+    for (v, f), want in ((_icosphere(3), 4 * np.pi), (_torus(), 8 * np.pi),
+                         ((np.asarray(box.vertices, float), np.asarray(box.faces, np.int64)), 4 * np.pi)):
+        topo = mesh_topology(*check_closed_mesh(v, f))
+        g = gauss_map_areas(topo, scale_normals(topo, radius))
+        assert g.min() >= 0 and g.sum() == pytest.approx(want, rel=0.03), (len(f), radius)
+
+
+def test_scale_normals_averages_noise_and_keeps_planes_and_spheres():
+    v, f = _icosphere(4)
+    topo = mesh_topology(*check_closed_mesh(v, f))
+    assert np.array_equal(scale_normals(topo, 0.0), topo.normals)
+    radial = topo.centroids / np.linalg.norm(topo.centroids, axis=1, keepdims=True)
+    err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", scale_normals(topo, 3.0), radial), -1, 1)))
+    assert err.max() < 1.0  # averaging over 3 mm of a 30 mm sphere keeps the normals radial
+    # radial noise of 0.1 mm on 1.6 mm edges tilts face normals by degrees; the averaged field far less
+    rng = np.random.default_rng(0)
+    vn = v * (1 + rng.normal(0, 0.1, (len(v), 1)) / 30.0)
+    noisy = mesh_topology(*check_closed_mesh(vn, f))
+    raw = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", noisy.normals, radial), -1, 1)))
+    avg = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", scale_normals(noisy, 3.0), radial), -1, 1)))
+    assert np.median(avg) < 0.5 * np.median(raw)
+    box = trimesh.creation.box(extents=(40.0, 30.0, 20.0)).subdivide().subdivide()
+    bt = mesh_topology(*check_closed_mesh(np.asarray(box.vertices, float), np.asarray(box.faces, np.int64)))
+    inner = (np.abs(bt.centroids) < np.array([20, 15, 10]) - 6).sum(axis=1) == 2  # 6 mm from every edge
+    assert np.allclose(scale_normals(bt, 1.0)[inner], bt.normals[inner], atol=1e-12)
+
+
+def test_the_patch_budget_does_not_count_face_noise_as_curvature():
+    """A noisy sphere: the turning rate of raw face normals asks for many times the patches of
+    the clean one; the Gauss map of the scale-averaged normals stays near 4 pi / cone."""
+    from dataclasses import replace
+
+    from paramcad.brep.segment import _allocate
+
+    v, f = _icosphere(5, radius=30.0)
+    rng = np.random.default_rng(1)
+    vn = v * (1 + rng.normal(0, 0.05, (len(v), 1)) / 30.0)
+    topo = mesh_topology(*check_closed_mesh(vn, f))
+    one = np.zeros(len(f), dtype=np.int64)
+    kinds = np.array([-1])
+    cfg = BRepConfig(min_patches=1, max_patches=100_000, patch_margin=0.0)
+    old = _allocate(topo, one, kinds, replace(cfg, normal_scale=0.0, patch_budget="curvature"),
+                    scale_normals(topo, 0.0))[0]
+    new = _allocate(topo, one, kinds, cfg, scale_normals(topo, cfg.normal_scale))[0]
+    cone = 2 * np.pi * (1 - np.cos(np.radians(cfg.max_patch_normal_deg) / 2))
+    assert new == pytest.approx(4 * np.pi / cone, rel=0.1)
+    assert old > 3 * new
 
 
 def test_segmentation_gives_discs_and_consistent_borders(sphere_parts):

@@ -33,9 +33,15 @@ class BRepConfig:
         at least this long (times its radius) and span this angle (else it is a
         band of some other surface that happens to fit).
     max_cylinder_radius_ratio : largest cylinder radius, times the bounding-box diagonal.
-    max_patch_normal_deg : largest angle between a face normal of a free-form
-        patch and the patch's mean normal (each patch is a height field over
-        its mean plane).
+    max_patch_normal_deg : largest angle between a (scale-averaged) face normal of a
+        free-form patch and the patch's mean normal (each patch is a height field
+        over its mean plane).
+    normal_scale : mm; face normals are averaged over about this radius for the
+        patch budget and the test above (:func:`paramcad.brep.segment.scale_normals`;
+        0: the raw face normals, the first version).
+    patch_budget : "gauss_map" (the Gauss-map area over one normal cone) or
+        "curvature" (integral of the squared normal turning rate, the first version);
+        see :mod:`paramcad.brep.segment`, step 2.
     spread_rounds : rounds of the segmentation's disc loop that enforce
         ``max_patch_normal_deg``; later rounds accept every disc (on noisy
         meshes splits and merges of small patches can cycle without end).
@@ -69,6 +75,8 @@ class BRepConfig:
     cylinder_min_span_deg: float = 15.0
     max_cylinder_radius_ratio: float = 0.5
     max_patch_normal_deg: float = 40.0
+    normal_scale: float = 2.0
+    patch_budget: str = "gauss_map"
     spread_rounds: int = 12
     crease_weight: float = 10.0
     lloyd_iterations: int = 4
@@ -83,13 +91,15 @@ class BRepConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        pos = ("tolerance", "size_tolerance", "patch_margin", "grow_angle_deg", "analytic_fraction", "max_patch_normal_deg",
+        pos = ("tolerance", "size_tolerance", "patch_margin", "normal_scale", "grow_angle_deg", "analytic_fraction", "max_patch_normal_deg",
                "surface_smoothing", "boundary_weight", "accept_fraction", "curve_pole_spacing",
                "cylinder_min_span_deg", "max_cylinder_radius_ratio", "primitive_angle_deg")
         for name in pos:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value == value and 0 <= value < float("inf")):
                 raise ValueError(f"BRepConfig.{name} must be a finite number >= 0, got {value!r}")
+        if self.patch_budget not in ("gauss_map", "curvature"):
+            raise ValueError(f"BRepConfig.patch_budget must be 'gauss_map' or 'curvature', got {self.patch_budget!r}")
         if not self.tolerance > 0:
             raise ValueError(f"BRepConfig.tolerance must be > 0 mm, got {self.tolerance!r}")
         if not (1 <= self.min_patches <= self.max_patches):

@@ -14,10 +14,18 @@ Steps (:func:`segment`):
    ``cylinder_min_span_deg`` are dropped (a band of a sphere fits a cylinder
    too). The rest of the mesh splits into its connected free-form regions.
 2. Patch budget, adapted to the model: a free-form region needs about
-   ``integral kappa^2 dA / (pi theta^2)`` patches for its normals to stay
-   within a cone of half-angle ``theta = max_patch_normal_deg / 2``; the total,
-   at least ``min_patches * (1 + patch_margin)``, is shared among the regions
-   in proportion to area (free-form area counts double).
+   ``integral |K| dA / (2 pi (1 - cos theta))`` patches for its normals to stay
+   within a cone of half-angle ``theta = max_patch_normal_deg / 2`` (the area
+   of its Gauss map over the area of one cone; ``patch_budget="gauss_map"``,
+   the default), or ``integral kappa^2 dA / (pi theta^2)`` with kappa the
+   normal turning rate (``"curvature"``, the first version); the total, at
+   least ``min_patches * (1 + patch_margin)``, is shared among the regions in
+   proportion to area (free-form area counts double). Both read the face
+   normals averaged over ``normal_scale`` mm (:func:`scale_normals`): on a
+   Poisson mesh the raw face normals wiggle by a few degrees from face to
+   face, which the turning rate counts as curvature (a 25,000-point mounting
+   bracket, 23 true faces: ``"curvature"`` on raw normals asked for 9,534
+   patches).
 3. Geodesic k-means in every region (farthest-point seeds, Lloyd iterations)
    over the face adjacency graph; an edge costs the centroid distance times
    ``1 + crease_weight (1 - n_i . n_j)``, so cells avoid straddling creases.
@@ -26,7 +34,7 @@ Steps (:func:`segment`):
    its connected parts, patches under
    ``min_patch_faces`` are merged into a neighbour, and patches that are not
    topological discs (Euler characteristic 1, one boundary loop, no pinched
-   vertex), free-form patches whose normals leave the cone of
+   vertex), free-form patches whose (scale-averaged) normals leave the cone of
    ``max_patch_normal_deg`` around their mean (not a height field over their
    mean plane) and cylinder patches that wrap all around the axis are split
    in two by geodesic 2-means, until none is left.
@@ -48,7 +56,8 @@ from paramcad.brep.mesh import MeshTopology
 from paramcad.errors import GeometryError
 from paramcad.primitives import Cylinder, Plane, detect_primitives, fit_cylinder, fit_plane
 
-__all__ = ["Border", "Segmentation", "segment", "refine_segmentation", "extract_borders", "patch_is_disc"]
+__all__ = ["Border", "Segmentation", "segment", "refine_segmentation", "extract_borders", "patch_is_disc",
+           "scale_normals", "gauss_map_areas"]
 
 
 @dataclass(frozen=True)
@@ -300,11 +309,47 @@ def _analytic_regions(
 # ----------------------------------------------------------- geodesic k-means
 
 
-def _face_curvature(topo: MeshTopology) -> np.ndarray:
-    """Mean normal turning rate to the three neighbours, 1/mm."""
+def scale_normals(topo: MeshTopology, radius: float) -> np.ndarray:
+    """Face normals (F, 3) averaged over about ``radius`` mm of surface.
+
+    ``ceil((radius / mean edge)^2)`` rounds of area-weighted averaging of each
+    face's normal with its three neighbours' (a diffusion whose reach grows as
+    the square root of the rounds); radius 0 returns the face normals.
+    """
+    n = topo.normals
+    rounds = int(np.ceil((radius / max(topo.mean_edge_length, 1e-12)) ** 2)) if radius > 0 else 0
+    a = topo.areas[:, None]
+    for _ in range(rounds):
+        m = a * n
+        m = m + m[topo.twin_face].sum(axis=1)
+        n = m / np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+    return n
+
+
+def gauss_map_areas(topo: MeshTopology, normals: np.ndarray) -> np.ndarray:
+    """(F,) solid angle, sr, that each face's corner normals span on the unit sphere.
+
+    Corner normals are the area-weighted means of ``normals`` (F, 3) around each
+    vertex; a face's Gauss-map area is the spherical triangle of its three
+    (Van Oosterom & Strackee 1983). The sum over a closed surface is
+    ``integral |K| dA`` (4 pi on a convex one); a cylinder or a crease spans a
+    curve, ~0.
+    """
+    vn = np.zeros_like(topo.vertices)
+    np.add.at(vn, topo.faces.reshape(-1), np.repeat(topo.areas[:, None] * normals, 3, axis=0))
+    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+    a, b, c = vn[topo.faces[:, 0]], vn[topo.faces[:, 1]], vn[topo.faces[:, 2]]
+    num = np.abs(np.einsum("ij,ij->i", a, np.cross(b, c)))
+    den = 1.0 + np.einsum("ij,ij->i", a, b) + np.einsum("ij,ij->i", b, c) + np.einsum("ij,ij->i", c, a)
+    return 2.0 * np.arctan2(num, den)
+
+
+def _face_curvature(topo: MeshTopology, normals: np.ndarray | None = None) -> np.ndarray:
+    """Mean normal turning rate to the three neighbours, 1/mm (``normals``: default the face normals)."""
+    nrm = topo.normals if normals is None else normals
     f = np.repeat(np.arange(len(topo.faces)), 3)
     g = topo.twin_face.reshape(-1)
-    cos = np.clip(np.einsum("ij,ij->i", topo.normals[f], topo.normals[g]), -1.0, 1.0)
+    cos = np.clip(np.einsum("ij,ij->i", nrm[f], nrm[g]), -1.0, 1.0)
     d = np.linalg.norm(topo.centroids[f] - topo.centroids[g], axis=1)
     return (np.arccos(cos) / np.maximum(d, 1e-12)).reshape(-1, 3).mean(axis=1)
 
@@ -436,10 +481,11 @@ def patch_is_disc(topo: MeshTopology, labels: np.ndarray) -> np.ndarray:
     return (s["chi"] == 1) & (s["loops"] == 1) & ~s["pinched"] & (s["boundary"] > 0)
 
 
-def _normal_spread_ok(topo: MeshTopology, labels: np.ndarray, p: int, config: BRepConfig) -> np.ndarray:
-    m = np.stack([np.bincount(labels, weights=topo.areas * topo.normals[:, j], minlength=p) for j in range(3)], axis=1)
+def _normal_spread_ok(topo: MeshTopology, labels: np.ndarray, p: int, config: BRepConfig,
+                      normals: np.ndarray) -> np.ndarray:
+    m = np.stack([np.bincount(labels, weights=topo.areas * normals[:, j], minlength=p) for j in range(3)], axis=1)
     m /= np.maximum(np.linalg.norm(m, axis=1), 1e-300)[:, None]
-    cos = np.einsum("ij,ij->i", topo.normals, m[labels])
+    cos = np.einsum("ij,ij->i", normals, m[labels])
     worst = np.full(p, 1.0)
     np.minimum.at(worst, labels, cos)
     return worst >= np.cos(np.radians(config.max_patch_normal_deg))
@@ -580,6 +626,7 @@ def _enforce(
     primitives: list[Plane | Cylinder],
     config: BRepConfig,
     weights: tuple[np.ndarray, np.ndarray, np.ndarray],
+    normals: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     tries: dict[tuple[int, int], int] = {}  # (first face, size) of a patch -> failed splits
     for round_ in range(40):
@@ -588,7 +635,7 @@ def _enforce(
         labels, prim = _split_components(topo, labels, prim)
         p = len(prim)
         disc = patch_is_disc(topo, labels)
-        spread = _normal_spread_ok(topo, labels, p, config)
+        spread = _normal_spread_ok(topo, labels, p, config, normals)
         n_f = np.bincount(labels, minlength=p)
         first = np.full(p, len(labels))
         np.minimum.at(first, labels, np.arange(len(labels)))
@@ -632,6 +679,7 @@ def _ensure_count(
     primitives: list[Plane | Cylinder],
     config: BRepConfig,
     weights: tuple[np.ndarray, np.ndarray, np.ndarray],
+    normals: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Split the largest patches until at least ``min_patches`` exist."""
     for _ in range(20):
@@ -642,7 +690,7 @@ def _ensure_count(
         nsplit = min(config.min_patches - p, p)
         which = np.argsort(-area)[:nsplit]
         labels, prim = _split_patches(topo, labels, prim, which, config, weights)
-        labels, prim = _enforce(topo, labels, prim, primitives, config, weights)
+        labels, prim = _enforce(topo, labels, prim, primitives, config, weights, normals)
     return labels, prim
 
 
@@ -748,15 +796,19 @@ def extract_borders(
 
 
 def _allocate(
-    topo: MeshTopology, region: np.ndarray, kinds: np.ndarray, config: BRepConfig
+    topo: MeshTopology, region: np.ndarray, kinds: np.ndarray, config: BRepConfig, normals: np.ndarray
 ) -> dict[int, int]:
     """Patches per region (see the module docstring, step 2)."""
     r = int(region.max()) + 1
     area = np.bincount(region, weights=topo.areas, minlength=r)
-    kappa = _face_curvature(topo)
     theta = np.radians(config.max_patch_normal_deg) / 2.0
-    bend = np.bincount(region, weights=topo.areas * kappa**2, minlength=r)
-    need = np.where(kinds < 0, np.ceil(bend / (np.pi * theta**2)), 1.0).astype(np.int64)
+    if config.patch_budget == "gauss_map":
+        cones = np.bincount(region, weights=gauss_map_areas(topo, normals), minlength=r) / (
+            2.0 * np.pi * (1.0 - np.cos(theta)))
+    else:
+        kappa = _face_curvature(topo, normals)
+        cones = np.bincount(region, weights=topo.areas * kappa**2, minlength=r) / (np.pi * theta**2)
+    need = np.where(kinds < 0, np.ceil(cones), 1.0).astype(np.int64)
     need = np.maximum(need, 1)
     target = max(int(np.ceil(config.min_patches * (1.0 + config.patch_margin))), int(need.sum()))
     target = min(target, config.max_patches)
@@ -805,15 +857,16 @@ def _segment(topo: MeshTopology, config: BRepConfig, analytic: bool) -> Segmenta
     region_key = np.where(free, len(primitives) + comp, key)
     region, old = _relabel(region_key)
     kinds = np.where(old < len(primitives), old, -1)
-    k_of = _allocate(topo, region, kinds, config)
+    normals = scale_normals(topo, config.normal_scale)
+    k_of = _allocate(topo, region, kinds, config, normals)
     cell = _kmeans(topo, np.arange(n), region, k_of, config, weights)
     labels, old_cell = _relabel(cell)
     first_face = np.zeros(len(old_cell), dtype=np.int64)
     first_face[labels] = np.arange(n)
     prim = kinds[region[first_face]].astype(np.int64)
     labels = _smooth_borders(topo, labels, prim)
-    labels, prim = _enforce(topo, labels, prim, primitives, config, weights)
-    labels, prim = _ensure_count(topo, labels, prim, primitives, config, weights)
+    labels, prim = _enforce(topo, labels, prim, primitives, config, weights, normals)
+    labels, prim = _ensure_count(topo, labels, prim, primitives, config, weights, normals)
     corners, borders, loops = extract_borders(topo, labels)
     return Segmentation(labels, prim, tuple(primitives), corners, borders, loops)
 
@@ -848,6 +901,6 @@ def refine_segmentation(
             split = split[np.argsort(-area[split])][: max(room, 0)]
         labels, prim = _split_patches(topo, labels, prim, split, config, weights)
     labels = _smooth_borders(topo, labels, prim)
-    labels, prim = _enforce(topo, labels, prim, primitives, config, weights)
+    labels, prim = _enforce(topo, labels, prim, primitives, config, weights, scale_normals(topo, config.normal_scale))
     corners, borders, loops = extract_borders(topo, labels)
     return Segmentation(labels, prim, tuple(primitives), corners, borders, loops)
