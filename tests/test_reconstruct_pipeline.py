@@ -155,3 +155,40 @@ def test_dense_clouds_25000_watertight(shape, seed):
     assert res.report["checks"]["failed"] == []
     limit = {"sphere": 0.03, "torus": 0.03, "shell": 0.2}[shape]
     assert dist(res.vertices).mean() < limit
+
+
+def test_snapping_puts_a_box_cloud_s_faces_back_on_their_planes():
+    """A 40 x 30 x 20 mm box sampled at 8,000 points. In the pipeline, snapping finds the six
+    planes and the mesh still passes every check. On the plain Poisson mesh, the vertices it
+    snaps inside each face lie on one plane, where Poisson put the face (not off it)."""
+    import trimesh
+
+    from paramcad.reconstruct import SnapConfig, snap_to_primitives
+    from paramcad.sampling import sample_surface
+
+    box = trimesh.creation.box(extents=(40.0, 30.0, 20.0))
+    half = np.array([20.0, 15.0, 10.0])
+    pts, _, _ = sample_surface(np.asarray(box.vertices, float), np.asarray(box.faces, np.int64), 8000,
+                               np.random.default_rng(0))
+    snapped = reconstruct_mesh(pts, ReconstructConfig(snap=SnapConfig(enabled=True)))
+    info = snapped.report["snap"]
+    assert info["primitives"] == ["plane"] * 6 and 0.3 < info["snapped"] and info["max_move"] <= 0.2
+    assert snapped.report["checks"]["failed"] == []
+    assert snapped.report["checks"]["volume"] == pytest.approx(24_000.0, rel=0.01)
+
+    plain = reconstruct_mesh(pts)
+    assert plain.report["snap"] == "skipped"
+    v = plain.vertices
+    out, _ = snap_to_primitives(v, plain.faces, distance=0.2)
+    moved = np.linalg.norm(out - v, axis=1) > 0
+    gap = np.abs(np.abs(v) - half)
+    inside = np.sort(gap, axis=1)[:, 1] > 3.0
+    axis = np.argmin(gap, axis=1)
+    for ax in range(3):
+        for sign in (-1, 1):
+            face = inside & (axis == ax) & (np.sign(v[:, ax]) == sign)
+            on = face & moved
+            assert on.sum() > 0.5 * face.sum()
+            q = out[on]
+            assert np.linalg.svd(q - q.mean(axis=0), compute_uv=False)[-1] / np.sqrt(len(q)) < 1e-9
+            assert abs(np.median(out[face, ax]) - np.median(v[face, ax])) < 0.01

@@ -122,15 +122,16 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     levels: dict[int, int] = {}  # border -> escalation level, for this segmentation
     worst_prev = np.inf  # largest patch bound before the last split round
 
-    def refined(patches: np.ndarray, split_analytic: bool = False) -> Segmentation | None:
-        """A refined segmentation, or None when no round is left or the count would pass the maximum."""
+    def refined(patches: np.ndarray, split_analytic: bool = False, repair: bool = False) -> Segmentation | None:
+        """A refined segmentation, or None when no round is left or the count would pass the maximum
+        (``repair``: splits of invalid faces, which the maximum does not block: a valid solid comes first)."""
         nonlocal rounds
-        if rounds >= config.max_rounds or seg.n_patches >= config.max_patches:
+        if rounds >= config.max_rounds or (seg.n_patches >= config.max_patches and not repair):
             return None
         t0 = time.perf_counter()
-        new = _refine(topo, seg, patches, config, split_analytic)
+        new = _refine(topo, seg, patches, config, split_analytic, limit=not repair)
         sec["segment"] += time.perf_counter() - t0
-        if new is seg or new.n_patches > config.max_patches:
+        if new is seg or (new.n_patches > config.max_patches and not repair):
             return None
         rounds += 1
         return new
@@ -154,7 +155,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         bad_faces = _invalid_faces(built)
         sec["assemble"] += time.perf_counter() - t
         if bad_faces:
-            new = refined(np.array(bad_faces), split_analytic=True)
+            new = refined(np.array(bad_faces), split_analytic=True, repair=True)
             if new is not None:
                 seg, levels = new, {}
                 continue
@@ -229,7 +230,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
 
 
 def _refine(
-    topo: Any, seg: Segmentation, patches: np.ndarray, config: BRepConfig, split_analytic: bool = False
+    topo: Any, seg: Segmentation, patches: np.ndarray, config: BRepConfig, split_analytic: bool = False,
+    limit: bool = True,
 ) -> Segmentation:
     """Split the free-form patches among ``patches`` and turn analytic ones free-form
     (or split them too, with ``split_analytic``). Returns ``seg`` itself when the
@@ -238,7 +240,7 @@ def _refine(
     free = np.array([p for p in patches if seg.patch_primitive[p] < 0], dtype=np.int64)
     try:
         if split_analytic:
-            return refine_segmentation(topo, seg, config, split=patches)
-        return refine_segmentation(topo, seg, config, split=free, demote=analytic)
+            return refine_segmentation(topo, seg, config, split=patches, limit=limit)
+        return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit)
     except GeometryError:
         return seg

@@ -19,8 +19,9 @@ Steps (:func:`segment`):
    of its Gauss map over the area of one cone; ``patch_budget="gauss_map"``,
    the default), or ``integral kappa^2 dA / (pi theta^2)`` with kappa the
    normal turning rate (``"curvature"``, the first version); the total, at
-   least ``min_patches * (1 + patch_margin)``, is shared among the regions in
-   proportion to area (free-form area counts double). Both read the face
+   least ``min_patches * (1 + patch_margin)``, less one patch for each analytic
+   region (an exact face), is shared among the free-form regions in
+   proportion to area. Both read the face
    normals averaged over ``normal_scale`` mm (:func:`scale_normals`): on a
    Poisson mesh the raw face normals wiggle by a few degrees from face to
    face, which the turning rate counts as curvature (a 25,000-point mounting
@@ -812,12 +813,17 @@ def _allocate(
     need = np.maximum(need, 1)
     target = max(int(np.ceil(config.min_patches * (1.0 + config.patch_margin))), int(need.sum()))
     target = min(target, config.max_patches)
-    share = area * np.where(kinds < 0, 2.0, 1.0)
-    raw = target * share / share.sum()
+    # an analytic region is one exact face: it takes 1 patch (the disc rule splits it where
+    # it is not a disc) and leaves the budget to the free-form regions, which share it by area
+    free = kinds < 0
+    raw = np.ones(r)
+    if free.any():
+        budget = max(target - int((~free).sum()), int(free.sum()))
+        raw[free] = budget * area[free] / area[free].sum()
     k = np.maximum(need, np.floor(raw).astype(np.int64))
     rest = target - int(k.sum())
     if rest > 0:
-        frac = raw - np.floor(raw)
+        frac = np.where(free, raw - np.floor(raw), -1.0) if free.any() else raw - np.floor(raw)
         for i in np.argsort(-frac)[:rest]:
             k[i] += 1
     n_f = np.bincount(region, minlength=r)
@@ -831,16 +837,24 @@ def segment(topo: MeshTopology, config: BRepConfig) -> Segmentation:
     If the analytic regions break the mesh into more than ``max_patches``
     pieces (on very noisy meshes the primitives fall apart into fragments)
     or the patches cannot all be made discs, the mesh is segmented again
-    without analytic regions.
+    without analytic regions; when both versions pass ``max_patches``, the
+    one with fewer patches is kept.
     """
+    analytic: Segmentation | None = None
     try:
-        seg = _segment(topo, config, config.detect_analytic)
-        if seg.n_patches <= config.max_patches or not config.detect_analytic:
-            return seg
+        analytic = _segment(topo, config, config.detect_analytic)
+        if analytic.n_patches <= config.max_patches or not config.detect_analytic:
+            return analytic
     except GeometryError:
         if not config.detect_analytic:
             raise
-    return _segment(topo, config, False)
+    try:
+        free = _segment(topo, config, False)
+    except GeometryError:
+        if analytic is None:
+            raise
+        return analytic
+    return analytic if analytic is not None and analytic.n_patches < free.n_patches else free
 
 
 def _segment(topo: MeshTopology, config: BRepConfig, analytic: bool) -> Segmentation:
@@ -877,12 +891,14 @@ def refine_segmentation(
     config: BRepConfig,
     split: np.ndarray | list[int] = (),
     demote: np.ndarray | list[int] = (),
+    limit: bool = True,
 ) -> Segmentation:
     """Split patches in two and/or turn analytic patches into free-form ones, then re-check.
 
     Patches with fewer than ``2 * min_patch_faces`` faces are not split.
-    The patch count stays at or below ``max_patches`` (the largest of the
-    requested patches are split first).
+    With ``limit`` the patch count stays at or below ``max_patches`` (the largest of the
+    requested patches are split first); without it every requested patch is split
+    (the repair of invalid faces).
     """
     weights = _edge_weights(topo, config)
     labels = seg.labels.copy()
@@ -896,7 +912,7 @@ def refine_segmentation(
         n_f = np.bincount(labels, minlength=len(prim))
         split = split[n_f[split] >= 2 * config.min_patch_faces]
         room = (config.max_patches - len(prim)) // 2  # leave room for the disc fixes
-        if len(split) > room:
+        if limit and len(split) > room:
             area = np.bincount(labels, weights=topo.areas, minlength=len(prim))
             split = split[np.argsort(-area[split])][: max(room, 0)]
         labels, prim = _split_patches(topo, labels, prim, split, config, weights)

@@ -5,10 +5,11 @@ Pipeline of paper section II.D, one module per sub-stage::
     outliers.py   density outlier removal (mu - 2 sigma on log kNN density)
     normals.py    PCA normals, MST-consistent, outward (divergence-theorem sign)
     signed_orientation.py  thin walls: signed graph + wall-side priors (default)
-    densify.py    sparse clouds: tangent-disc points up to 16,384 (ours)
+    densify.py    sparse clouds: disc points on local quadrics up to 16,384 (ours)
     poisson.py    screened Poisson (adobe-lagrange), largest component, small holes
     handles.py    cut and cap small handles (tunnels through thin walls; ours)
     smoothing.py  Taubin / volume-constrained Laplacian, 20 x 0.3
+    snap.py       planar / cylindrical regions onto their primitives (ours, opt-in)
     optimise.py   Formulas 12-15 by gradient descent in torch (when targets given)
     checks.py     watertight + manifold (trimesh process=False, manifold3d),
                   outward, no self-intersections, near the input points
@@ -40,6 +41,7 @@ from paramcad.reconstruct.config import (
     PoissonConfig,
     ReconstructConfig,
     SmoothingConfig,
+    SnapConfig,
 )
 from paramcad.reconstruct.densify import densify_points
 from paramcad.reconstruct.handles import remove_small_handles
@@ -48,6 +50,7 @@ from paramcad.reconstruct.optimise import OptimiseTargets, optimise_mesh
 from paramcad.reconstruct.outliers import density_outlier_mask, validate_normals, validate_points
 from paramcad.reconstruct.poisson import close_small_holes, largest_component, screened_poisson
 from paramcad.reconstruct.smoothing import smooth_mesh, untangle
+from paramcad.reconstruct.snap import snap_to_primitives
 
 __all__ = [
     "CheckConfig",
@@ -61,6 +64,7 @@ __all__ = [
     "PoissonConfig",
     "ReconstructConfig",
     "SmoothingConfig",
+    "SnapConfig",
     "check_mesh",
     "densify_points",
     "density_outlier_mask",
@@ -71,6 +75,7 @@ __all__ = [
     "remove_small_handles",
     "screened_poisson",
     "smooth_mesh",
+    "snap_to_primitives",
 ]
 
 
@@ -212,6 +217,19 @@ def reconstruct_mesh(
         report["smoothing"].update(ginfo)
     v = v_smooth
     seconds["smoothing"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    snc = config.snap
+    if snc.enabled:
+        v_snap, sinfo = snap_to_primitives(v, f, snc.distance, snc.angle_deg, snc.min_area, snc.normal_radius)
+        if sinfo["snapped"] > 0:  # revert locally where a move made faces cross
+            v_snap, ginfo = untangle(v, v_snap, f)
+            sinfo["reverted_vertices"] = ginfo["reverted_vertices"]
+        v = v_snap
+        report["snap"] = sinfo
+    else:
+        report["snap"] = "skipped"
+    seconds["snap"] = time.perf_counter() - t
 
     t = time.perf_counter()
     oc = config.optimise

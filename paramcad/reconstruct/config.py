@@ -28,6 +28,7 @@ __all__ = [
     "PoissonConfig",
     "HandleConfig",
     "SmoothingConfig",
+    "SnapConfig",
     "OptimiseConfig",
     "CheckConfig",
     "ReconstructConfig",
@@ -71,7 +72,7 @@ class DensifyConfig:
     radius_factor: float = 0.6    # ours
     max_radius: float = 3.0       # ours: cap, x median spacing
     quadric: bool = True          # ours: discs on the local quadric, not the tangent plane
-    max_bend: float = 0.5         # ours: rad; steeper quadric fits are scaled back to it
+    max_bend: float = 0.15        # ours: rad; steeper quadric fits are scaled back (0.5 added tunnels)
 
     def __post_init__(self) -> None:
         from paramcad.errors import SpecError
@@ -124,6 +125,25 @@ class SmoothingConfig:
 
 
 @dataclass(frozen=True)
+class SnapConfig:
+    """Snapping planar and cylindrical regions onto their primitives, :mod:`paramcad.reconstruct.snap` (ours)."""
+
+    enabled: bool = False
+    distance: float = 0.2         # ours: mm, RANSAC band and largest move (0.1 found no plane on Poisson meshes)
+    angle_deg: float = 10.0       # ours: normal threshold
+    min_area: float = 0.01        # ours: least region area, share of the mesh's
+    normal_radius: float = 2.0    # ours: mm, vertex normals averaged over this before detection
+
+    def __post_init__(self) -> None:
+        from paramcad.errors import SpecError
+
+        if not (self.distance > 0 and 0 < self.angle_deg < 90 and 0 < self.min_area < 1 and self.normal_radius >= 0):
+            raise SpecError(f"SnapConfig: need distance > 0 mm, 0 < angle_deg < 90, 0 < min_area < 1 and "
+                            f"normal_radius >= 0, got {self.distance}, {self.angle_deg}, {self.min_area}, "
+                            f"{self.normal_radius}")
+
+
+@dataclass(frozen=True)
 class OptimiseConfig:
     """Constrained optimisation (Formulas 12-15), :mod:`paramcad.reconstruct.optimise`.
 
@@ -171,5 +191,6 @@ class ReconstructConfig:
     poisson: PoissonConfig = field(default_factory=PoissonConfig)
     handles: HandleConfig = field(default_factory=HandleConfig)
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    snap: SnapConfig = field(default_factory=SnapConfig)
     optimise: OptimiseConfig = field(default_factory=OptimiseConfig)
     checks: CheckConfig = field(default_factory=CheckConfig)

@@ -34,7 +34,12 @@ curvature ``kappa`` by about ``kappa r^2 / 2`` (0.05 mm for r = 1 mm on a
 with it: +0.4 % volume on a 2,048-point sphere, +1.3 % on a torus
 (``docs/reconstruct.md``). The quadric leaves the error of a second-order
 fit. A fit whose curvature would bend the disc by more than ``max_bend``
-rad is scaled back to it (a sharp rim, too few neighbours, noise).
+rad is scaled back to it (a sharp rim, too few neighbours, noise): with 0.5
+rad the discs at the rims of thin walls curved towards the other skin and
+Poisson opened more tunnels (genus +7 % on 65 family parts at 2,048 points);
+with 0.15 rad it is that of flat discs (21 parts, 3 per family: mean 16.3
+against 16.7 flat and 17.6 at 0.5 rad), and a disc of radius r bends by at
+most 0.075 r.
 Pure numpy/scipy; never moves or removes an input point (they come first).
 """
 
@@ -137,7 +142,7 @@ def densify_points(
     radius_factor: float = 0.6,
     max_radius: float = 3.0,
     quadric: bool = True,
-    max_bend: float = 0.5,
+    max_bend: float = 0.15,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Add disc points until the cloud has at least ``target_points``.
 
