@@ -95,3 +95,18 @@ def test_bad_inputs_raise():
         estimate_normals(p, orientation="random")
     with pytest.raises(SpecError, match="orientation"):
         NormalConfig(orientation="hoppe")
+
+
+@pytest.mark.parametrize("family, seed", [("hub_cap", 4000), ("radome", 4007)])
+def test_thin_domes_at_2048_points_get_their_signs(family, seed):
+    """Regression (session 5): with the point spacing above the wall (2,048 points on a
+    ~190 mm dome with 2 mm walls) the wall-side votes used to need offsets above the wall
+    itself, and half the signs came out wrong (0.51 and 0.60 right on these two benchmark
+    parts, which then failed the mesh checks). Now 0.88 and 0.92."""
+    from paramcad.benchmarks.reconstruct import GT_DEFLECTION, ground_truth_solid
+    from paramcad.sampling import sample_surface, tessellate
+
+    v, f = tessellate(ground_truth_solid(family, seed), deflection=GT_DEFLECTION)
+    p, truth, _ = sample_surface(v, f, 2048, np.random.default_rng(seed))
+    est, _ = estimate_normals(p)
+    assert np.mean(np.einsum("ij,ij->i", est, truth) > 0) > 0.8

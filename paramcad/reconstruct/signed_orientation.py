@@ -47,6 +47,10 @@ from paramcad.reconstruct.outliers import validate_points
 
 __all__ = ["wall_side_prior", "orient_normals_signed"]
 
+SPACING_K = 6  # neighbours whose median distance is a point's spacing for the wall-side votes
+NOISE_GUARD = 2.0  # a vote's offset must pass this x the 30th percentile of the neighbours' |offsets|
+GUARD_CAP = 0.35  # ... capped at this x the spacing (where most neighbours lie on the other skin)
+
 
 def _wall_votes(
     pts: np.ndarray,
@@ -55,19 +59,35 @@ def _wall_votes(
     idx: np.ndarray,
     k: int,
     parallel_deg: float = 30.0,
-    offset_fraction: float = 0.35,
+    offset_fraction: float = 0.25,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Signed offsets (n, k) of the first ``k`` neighbours along n_i, mm, and which of
     them lie on the other skin of a wall (n, k) bool: normal within ``parallel_deg`` of
-    +-n_i and offset above ``offset_fraction`` x the median distance of those k.
+    +-n_i and offset above ``offset_fraction`` x the point's spacing, the median distance
+    of its ``SPACING_K`` nearest neighbours, and above ``NOISE_GUARD`` x the 30th
+    percentile of the k neighbours' |offsets| (the scatter of its own sheet: noise and
+    curvature), that guard capped at ``GUARD_CAP`` x the spacing (a point whose
+    neighbours lie mostly on the other skin).
+
+    Session 5: the spacing was the median distance of all k (16) neighbours and the
+    fraction 0.35. Where the point spacing exceeds the wall (2,048 points on a 190 mm
+    radome: 3.5 mm against 2 mm), that threshold (~3.8 mm) lay above the other skin's
+    offsets (median 1.6 mm) and no neighbour voted. With 6 neighbours and 0.25, on the 70
+    benchmark clouds, the parts with fewer than 70 % of the signs right went from 14 to 0
+    (mean share right 0.84 -> 0.915), but noise of 0.2 mm on a 2,048-point sphere then
+    voted too (9 wrong signs) and the knobs lost (median 0.925 -> 0.886). With the noise
+    guard (capped) the sphere is right again, no part is below 70 %, mean 0.916, knob
+    median 0.901, radome 0.728 -> 0.951, hub cap 0.825 -> 0.930.
 
     dist, idx : (n, >= k + 1) from a kNN query of ``pts`` on itself (column 0: the point).
     """
     nb = idx[:, 1 : k + 1]
     off = np.einsum("nkj,nj->nk", pts[nb] - pts[:, None], nrm)
-    spacing = np.median(dist[:, 1 : k + 1], axis=1)
+    spacing = np.median(dist[:, 1 : min(SPACING_K, k) + 1], axis=1)
+    scatter = np.minimum(NOISE_GUARD * np.percentile(np.abs(off), 30, axis=1), GUARD_CAP * spacing)
+    threshold = np.maximum(offset_fraction * spacing, scatter)
     parallel = np.abs(np.einsum("nkj,nj->nk", nrm[nb], nrm)) > np.cos(np.radians(parallel_deg))
-    return off, parallel & (np.abs(off) > offset_fraction * spacing[:, None])
+    return off, parallel & (np.abs(off) > threshold[:, None])
 
 
 def _prior_from_votes(off: np.ndarray, votes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,14 +103,14 @@ def wall_side_prior(
     normals: np.ndarray,
     k: int = 16,
     parallel_deg: float = 30.0,
-    offset_fraction: float = 0.35,
+    offset_fraction: float = 0.25,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-point outward sign from the other skin of a thin wall.
 
     points : (n, 3) float, mm; normals : (n, 3) unit, any signs.
     k : neighbours examined; parallel_deg : a neighbour votes when its normal is
     within this angle of n_i (or of -n_i); offset_fraction : ... and when its
-    offset along n_i exceeds this fraction of the point's median neighbour distance.
+    offset along n_i exceeds this fraction of the point's spacing (:func:`_wall_votes`).
     Returns (u (n,) in {-1, +1}: multiply n_i by u_i to point away from the
     other skin; confidence (n,) in [0, 1], 0 where no neighbour votes).
     """
