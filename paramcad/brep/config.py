@@ -17,7 +17,8 @@ class BRepConfig:
 
     tolerance : two-sided Hausdorff target, mm.
     size_tolerance : largest relative volume and area error for ``report.met``.
-    min_patches, max_patches : patch count range; patch_margin : the first
+    min_patches, max_patches : patch count range (refinement towards the tolerance
+        stops at max_patches; splits that repair invalid faces do not); patch_margin : the first
         segmentation aims at ``min_patches * (1 + patch_margin)`` or what the
         curvature needs, whichever is larger.
     degree_cap : highest B-spline degree of curves and surfaces.
