@@ -840,16 +840,17 @@ def segment(topo: MeshTopology, config: BRepConfig) -> Segmentation:
     without analytic regions; when both versions pass ``max_patches``, the
     one with fewer patches is kept.
     """
+    normals = scale_normals(topo, config.normal_scale)  # shared by both versions
     analytic: Segmentation | None = None
     try:
-        analytic = _segment(topo, config, config.detect_analytic)
+        analytic = _segment(topo, config, config.detect_analytic, normals)
         if analytic.n_patches <= config.max_patches or not config.detect_analytic:
             return analytic
     except GeometryError:
         if not config.detect_analytic:
             raise
     try:
-        free = _segment(topo, config, False)
+        free = _segment(topo, config, False, normals)
     except GeometryError:
         if analytic is None:
             raise
@@ -857,7 +858,8 @@ def segment(topo: MeshTopology, config: BRepConfig) -> Segmentation:
     return analytic if analytic is not None and analytic.n_patches < free.n_patches else free
 
 
-def _segment(topo: MeshTopology, config: BRepConfig, analytic: bool) -> Segmentation:
+def _segment(topo: MeshTopology, config: BRepConfig, analytic: bool, normals: np.ndarray) -> Segmentation:
+    """One segmentation (with or without analytic regions); ``normals``: :func:`scale_normals`."""
     weights = _edge_weights(topo, config)
     if analytic:
         prim_region, primitives = _analytic_regions(topo, config)
@@ -871,7 +873,6 @@ def _segment(topo: MeshTopology, config: BRepConfig, analytic: bool) -> Segmenta
     region_key = np.where(free, len(primitives) + comp, key)
     region, old = _relabel(region_key)
     kinds = np.where(old < len(primitives), old, -1)
-    normals = scale_normals(topo, config.normal_scale)
     k_of = _allocate(topo, region, kinds, config, normals)
     cell = _kmeans(topo, np.arange(n), region, k_of, config, weights)
     labels, old_cell = _relabel(cell)

@@ -91,7 +91,12 @@ def local_quadrics(points: object, normals: object, neighbours: int = 16) -> np.
     gives a = c = -1 / (2R), b = 0.
     """
     p, n = _inputs(points, normals)
-    d, idx, same = _same_side(p, n, neighbours)
+    _, idx, same = _same_side(p, n, neighbours)
+    return _quadrics(p, n, idx, same)
+
+
+def _quadrics(p: np.ndarray, n: np.ndarray, idx: np.ndarray, same: np.ndarray) -> np.ndarray:
+    """:func:`local_quadrics` from a :func:`_same_side` result."""
     e1, e2 = _tangent_frame(n)
     rel = p[idx] - p[:, None, :]                       # (n, k, 3)
     u = np.einsum("ikj,ij->ik", rel, e1)
@@ -125,7 +130,12 @@ def same_side_radii(
     p, n = _inputs(points, normals)
     if not 1 <= rank <= neighbours:
         raise ValueError(f"rank must be in [1, neighbours={neighbours}], got {rank}")
-    d, idx, same = _same_side(p, n, neighbours)
+    d, _, same = _same_side(p, n, neighbours)
+    return _radii(d, same, rank, radius_factor, max_radius)
+
+
+def _radii(d: np.ndarray, same: np.ndarray, rank: int, radius_factor: float, max_radius: float) -> np.ndarray:
+    """:func:`same_side_radii` from a :func:`_same_side` result."""
     rank = min(rank, d.shape[1])
     ds = np.sort(np.where(same, d, np.inf), axis=1)[:, rank - 1]
     ds = np.where(np.isfinite(ds), ds, d[:, rank - 1])
@@ -163,11 +173,14 @@ def densify_points(
         return p, n
     if not max_bend > 0:
         raise ValueError(f"max_bend must be > 0 rad, got {max_bend}")
-    r = same_side_radii(p, n, neighbours, rank, radius_factor, max_radius)
+    if not 1 <= rank <= neighbours:
+        raise ValueError(f"rank must be in [1, neighbours={neighbours}], got {rank}")
+    d, idx, same = _same_side(p, n, neighbours)  # one kNN search for the radii and the quadrics
+    r = _radii(d, same, rank, radius_factor, max_radius)
     e1, e2 = _tangent_frame(n)
     a = b = c = np.zeros(len(p))
     if quadric:
-        coef = local_quadrics(p, n, neighbours)
+        coef = _quadrics(p, n, idx, same)
         # principal curvatures are the eigenvalues of [[2a, b], [b, 2c]]
         k_max = np.abs(coef[:, 0] + coef[:, 2]) + np.hypot(coef[:, 0] - coef[:, 2], coef[:, 1])
         coef *= np.minimum(1.0, max_bend / np.maximum(k_max * r, 1e-300))[:, None]
