@@ -327,3 +327,73 @@ def test_solid_with_an_internal_void_gets_two_shells():
     assert rep.valid and rep.closed and rep.n_solids == 1 and rep.n_shells == 2 and rep.n_free_edges == 0
     assert rep.volume_brep == pytest.approx(40 * 30 * 20 - 20 * 10 * 10, rel=1e-9)
     assert rep.n_planes == rep.n_patches and rep.hausdorff < 1e-6
+
+
+# ------------------------------------------------------ borders on the mesh
+
+
+def test_chain_neighbourhood_projects_like_trimesh_closest_point():
+    """Points near a chain go to their closest mesh point (oracle: trimesh over the whole mesh)."""
+    from paramcad.brep.chain_surface import chain_neighbourhood, vertex_neighbours
+    from paramcad.brep.fit import _vertex_normals
+
+    v, f = _icosphere(3)
+    topo = mesh_topology(*check_closed_mesh(v, f))
+    mesh = trimesh.Trimesh(v, f, process=False)
+    # a chain: a shortest vertex path across a quarter of the sphere
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    e = topo.edges
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(v), len(v)))
+    a, b = int(np.argmax(v[:, 0])), int(np.argmax(v[:, 1]))
+    _, pred = dijkstra(graph, directed=False, indices=a, return_predecessors=True)
+    chain = [b]
+    while chain[-1] != a:
+        chain.append(int(pred[chain[-1]]))
+    chain = np.array(chain[::-1])
+    assert len(chain) > 5
+    vn = _vertex_normals(topo)
+    near = chain_neighbourhood(topo, chain, vn, vertex_neighbours(topo))
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, len(chain) - 1, 200)
+    w = rng.random((200, 1))
+    x = (1 - w) * v[chain[idx]] + w * v[chain[idx + 1]] + rng.normal(0.0, 0.3, (200, 3))
+    ours = near.project(x)
+    oracle, dist, _ = trimesh.proximity.closest_point(mesh, x)
+    assert np.allclose(np.linalg.norm(ours - x, axis=1), dist, atol=1e-9)
+    assert np.abs(trimesh.proximity.signed_distance(mesh, ours)).max() < 1e-9
+    nrm = near.normal_at(x)
+    assert np.allclose(np.linalg.norm(nrm, axis=1), 1.0)
+    assert np.all((nrm * x).sum(1) > 0)  # outward on a sphere about the origin
+
+
+def test_corners_stay_near_their_mesh_vertex(sphere_parts):
+    """A free-form corner moves onto its 2-ring quadric by at most CORNER_MOVE * tolerance
+    (on the coarse icosphere the quadric lies up to 0.0102 mm off, so the clamp acts)."""
+    from paramcad.brep.fit import CORNER_MOVE
+
+    topo, seg, geo = sphere_parts
+    moved = np.linalg.norm(geo.corner_points - topo.vertices[seg.corners], axis=1)
+    assert moved.max() <= CORNER_MOVE * SMALL.tolerance + 1e-12
+
+
+def test_border_curves_and_surfaces_follow_the_mesh():
+    """Icosphere, 2.35 mm edges, facets up to 0.034 mm deep: the border curves lie within the
+    accept bound (0.8 * tolerance) of the mesh, most within their own 0.6 * 0.8 * tolerance, and
+    every patch bound is within the tolerance. With the curves moved onto one cubic of each chain's
+    neighbourhood (the first version) the curves were up to 0.050 mm off (13 % within 0.024 mm)
+    and the patch bounds up to 0.086 mm."""
+    from paramcad.metrics import point_to_surface
+
+    v, f = _icosphere(4)
+    topo = mesh_topology(*check_closed_mesh(v, f))
+    seg = segment(topo, SMALL)
+    geo = fit_geometry(topo, seg, SMALL)
+    tol = SMALL.tolerance
+    t = np.linspace(0.0, 1.0, 41)
+    d = point_to_surface(np.vstack([e.curve(t) for e in geo.edges]), topo.vertices, topo.faces)
+    per_curve = d.reshape(len(geo.edges), len(t)).max(axis=1)
+    assert per_curve.max() <= SMALL.accept_fraction * tol, per_curve.max()
+    assert np.mean(per_curve <= 0.6 * SMALL.accept_fraction * tol) >= 0.75
+    assert geo.bounds.max() <= tol, geo.bounds.max()

@@ -6,12 +6,15 @@ Geometry (numpy, :func:`fit_geometry`):
    surfaces (alternating projections: they converge to the intersection of
    two or three planes and to plane-cylinder curves); a corner of free-form
    patches only is moved along its normal onto the least-squares quadric of
-   its 2-ring (denoising without shrinking curved surfaces).
+   its 2-ring (denoising without shrinking curved surfaces), by at most
+   ``CORNER_MOVE * tolerance``: at creases the quadric lies off the mesh
+   (62 of 1,922 corners of a 25,000-point knob more than 0.05 mm, up to
+   0.11 mm, each the end of a border curve off the mesh).
 2. Borders, each fitted ONCE, as a clamped B-spline of degree <= ``degree_cap``
    from corner to corner: a least-squares cubic of the chain's vertices, then
    twice sampled, moved onto the surface and refitted. "The surface" is the
    analytic surface(s) of the border's sides (alternating projections), else
-   a cubic height field fitted to the mesh vertices around the chain. Poles
+   the mesh triangles around the chain (closest points). Poles
    are added until the curve is within ``0.6 * accept_fraction * tolerance``
    of a free-form surface or ``0.05 * tolerance`` of an analytic one.
    At every corner the curves must leave in the angular order of their
@@ -59,6 +62,7 @@ from paramcad.brep.bspline import (
     height_field_design,
     solve_height_field,
 )
+from paramcad.brep.chain_surface import ChainNeighbourhood, chain_neighbourhood, vertex_neighbours
 from paramcad.brep.config import BRepConfig
 from paramcad.brep.mesh import MeshTopology
 from paramcad.brep.segment import Segmentation
@@ -70,6 +74,9 @@ BARYCENTRIC = np.array(
     [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0], [0, 0.5, 0.5], [0.5, 0, 0.5], [1 / 3, 1 / 3, 1 / 3]]
 )
 """Barycentric sample points of every triangle used by the two-sided bound."""
+
+CORNER_MOVE = 0.2
+"""A free-form corner moves at most this times the tolerance onto its 2-ring quadric (it stays near the mesh)."""
 
 
 # ------------------------------------------------------------------ faces
@@ -223,15 +230,6 @@ def _vertex_normals(topo: MeshTopology) -> np.ndarray:
     return acc / np.maximum(np.linalg.norm(acc, axis=1), 1e-300)[:, None]
 
 
-def _neighbours(topo: MeshTopology) -> tuple[np.ndarray, np.ndarray]:
-    e = topo.edges
-    a = np.concatenate([e[:, 0], e[:, 1]])
-    b = np.concatenate([e[:, 1], e[:, 0]])
-    order = np.argsort(a, kind="stable")
-    counts = np.bincount(a, minlength=len(topo.vertices))
-    return np.concatenate([[0], np.cumsum(counts)]), b[order]
-
-
 def _quadric_position(x0: np.ndarray, n: np.ndarray, ring: np.ndarray) -> np.ndarray:
     """x0 moved along n onto the least-squares quadric z = q(x, y) of ring points."""
     if len(ring) < 8:
@@ -244,8 +242,10 @@ def _quadric_position(x0: np.ndarray, n: np.ndarray, ring: np.ndarray) -> np.nda
     return x0 + coef[5] * n
 
 
-def _corner_points(topo: MeshTopology, seg: Segmentation, vn: np.ndarray) -> np.ndarray:
-    off, nb = _neighbours(topo)
+def _corner_points(
+    topo: MeshTopology, seg: Segmentation, vn: np.ndarray, adjacency: tuple[np.ndarray, np.ndarray], max_move: float
+) -> np.ndarray:
+    off, nb = adjacency
     pts = np.empty((len(seg.corners), 3))
     for i, c in enumerate(seg.corners):
         fs = topo.faces_of_vertex(int(c))
@@ -257,71 +257,18 @@ def _corner_points(topo: MeshTopology, seg: Segmentation, vn: np.ndarray) -> np.
             r1 = nb[off[c] : off[c + 1]]
             ring = np.unique(np.concatenate([nb[off[r] : off[r + 1]] for r in r1] + [r1]))
             ring = ring[ring != c]
-            pts[i] = _quadric_position(x0, vn[c], topo.vertices[ring])
+            d = _quadric_position(x0, vn[c], topo.vertices[ring]) - x0
+            pts[i] = x0 + d * min(1.0, max_move / max(float(np.linalg.norm(d)), 1e-300))
     return pts
 
 
 # ----------------------------------------------------------------- borders
 
 
-_POWERS = np.array([0, 1, 1, 2, 2, 2, 3, 3, 3, 3])
-
-
-def _cubic_terms(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y, x**3, x * x * y, x * y * y, y**3])
-
-
-@dataclass(frozen=True)
-class _LocalSurface:
-    """Least-squares cubic height field z = q(x, y) over a chain's neighbourhood.
-
-    A smooth stand-in for the mesh around a border: curve samples are moved
-    along the frame normal onto it (the mesh itself is piecewise flat, and a
-    nearest-point projection onto it drifts sideways along zig-zags).
-    """
-
-    origin: np.ndarray
-    e1: np.ndarray
-    e2: np.ndarray
-    n: np.ndarray
-    coef: np.ndarray  # (10,), in mm units (unscaled)
-
-    def project(self, x: np.ndarray) -> np.ndarray:
-        q = x - self.origin
-        z = _cubic_terms(q @ self.e1, q @ self.e2) @ self.coef
-        return x + np.outer(z - q @ self.n, self.n)
-
-    def normal_at(self, x: np.ndarray) -> np.ndarray:
-        """(n, 3) unit normals of the height field above the points x."""
-        q = x - self.origin
-        a, b = q @ self.e1, q @ self.e2
-        c = self.coef
-        zx = c[1] + 2 * c[3] * a + c[4] * b + 3 * c[6] * a * a + 2 * c[7] * a * b + c[8] * b * b
-        zy = c[2] + c[4] * a + 2 * c[5] * b + c[7] * a * a + 2 * c[8] * a * b + 3 * c[9] * b * b
-        nn = self.n[None, :] - zx[:, None] * self.e1 - zy[:, None] * self.e2
-        return nn / np.linalg.norm(nn, axis=1, keepdims=True)
-
-
-def _local_surface(topo: MeshTopology, vid: np.ndarray, vn: np.ndarray) -> _LocalSurface:
-    """:class:`_LocalSurface` of the vertices of the faces around the chain ``vid``."""
-    faces = np.unique(np.concatenate([topo.faces_of_vertex(int(x)) for x in vid]))
-    pts = topo.vertices[np.unique(topo.faces[faces].reshape(-1))]
-    n = vn[vid].sum(axis=0)
-    n = n / np.linalg.norm(n)
-    e1, e2 = orthonormal_frame(n)
-    o = pts.mean(axis=0)
-    span = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))) or 1.0
-    q = (pts - o) / span  # O(1) coordinates for conditioning
-    k = 10 if len(pts) >= 13 else 6
-    coef = np.zeros(10)
-    coef[:k], *_ = np.linalg.lstsq(_cubic_terms(q @ e1, q @ e2)[:, :k], q @ n, rcond=None)
-    return _LocalSurface(o, e1, e2, n, coef * span ** (1.0 - _POWERS))
-
-
 def _fit_border(
     pts: np.ndarray,
     models: list[Plane | Cylinder],
-    local: _LocalSurface | None,
+    local: ChainNeighbourhood | None,
     config: BRepConfig,
     level: int = 0,
     tangents: tuple[np.ndarray | None, np.ndarray | None] | None = None,
@@ -330,10 +277,11 @@ def _fit_border(
 
     Level 0: a least-squares B-spline of the chain (ends at the corners),
     then twice: sample it, move the samples onto the surface (the analytic
-    surfaces of the border's sides, alternating projections, else a cubic
-    height field fitted to the mesh vertices around the chain) and refit. A smooth
-    curve across a zig-zag chain thus lies ON the surface instead of inside
-    it. Poles are added (from a cubic Bezier up) until the curve is within
+    surfaces of the border's sides, alternating projections, else their
+    closest points on the mesh triangles around the chain,
+    :mod:`paramcad.brep.chain_surface`) and refit. A smooth curve across a
+    zig-zag chain thus lies ON the surface instead of inside it. Poles are
+    added (from a cubic Bezier up) until the curve is within
     ``0.6 * accept_fraction * tolerance`` of a free-form surface, within
     ``0.05 * tolerance`` of analytic ones. Level 1: a quarter of that, up to 8
     more poles. Level 2: the chain's polyline (degree 1: on the mesh, and it
@@ -600,8 +548,16 @@ def _bspline_face(
     patch), a least-squares fit, then ``lawson`` Lawson iterations (weights
     times |residual|: towards the minimax fit, i.e. the smallest largest
     deviation). The first grid whose two-sided bound is within
-    ``accept_fraction * tolerance`` is kept, else the best one; the search
-    stops when a finer grid improves the bound by less than 5% (noise).
+    ``accept_fraction * tolerance`` is kept, else the best one. Grids with
+    more poles than half the patch's data (vertices, faces, a quarter of the
+    border samples) are not tried: with one pole per datum, small patches
+    over rounded creases met their bound (a 25,000-point bracket: 104 instead
+    of 252 of 1,983 patches over) but bulged between the samples (a noisy
+    filleted box: B-Rep -> mesh 0.045 -> 0.087 mm). The first version also
+    stopped when a grid lowered the bound by less than 5 %; on a 25,000-point
+    knob that left 86 of
+    1,058 patches over the tolerance at 4 x 4 or 5 x 5 poles, where 8 x 8 to
+    12 x 12 met it (13 left over without the rule, fit 24 -> 29 s).
     """
     fr = frame if frame is not None else _frame_face(topo, faces)
     c, e1, e2, n = fr.origin, fr.e1, fr.e2, fr.normal
@@ -644,10 +600,9 @@ def _bspline_face(
             w = np.concatenate([wd * (aw.sum() / wd.sum()), wb])
             sol = solve_height_field(a, h, w, bend, config.surface_smoothing)
         bound = float(np.abs(h - a @ sol).max())
-        stalled = best is not None and bound > 0.95 * best[0]  # more poles no longer help (noise)
         if best is None or bound < best[0]:
             best = (bound, HeightField(sol.reshape(nu, nv), ku, kv, pu, pv))
-        if bound <= limit or stalled:
+        if bound <= limit:
             break
     assert best is not None
     return FaceGeometry("bspline", c, e1, e2, n, -1, field=best[1], bound=best[0])
@@ -683,7 +638,8 @@ def fit_geometry(
     borders that missed the tolerance in an earlier round.
     """
     vn = _vertex_normals(topo)
-    cpts = _corner_points(topo, seg, vn)
+    adjacency = vertex_neighbours(topo)
+    cpts = _corner_points(topo, seg, vn, adjacency, CORNER_MOVE * config.tolerance)
     cidx = {int(c): i for i, c in enumerate(seg.corners)}
     faces_of = seg.patch_faces()
     frames: list[FaceGeometry] = []
@@ -697,7 +653,7 @@ def fit_geometry(
             frames.append(_cylinder_face(seg.primitives[k], k, topo, faces_of[p]))  # type: ignore[arg-type]
     chains: list[np.ndarray] = []
     models_of: list[list[Plane | Cylinder]] = []
-    tris: list[_LocalSurface | None] = []
+    tris: list[ChainNeighbourhood | None] = []
     for bd in seg.borders:
         vid = bd.vertices
         models: list[Plane | Cylinder] = []
@@ -709,7 +665,7 @@ def fit_geometry(
         pts[0], pts[-1] = cpts[cidx[int(vid[0])]], cpts[cidx[int(vid[-1])]]
         chains.append(pts)
         models_of.append(models)
-        tris.append(None if models else _local_surface(topo, vid, vn))
+        tris.append(None if models else chain_neighbourhood(topo, vid, vn, adjacency))
     level = np.zeros(len(seg.borders), dtype=np.int64)
     for b, lv in (edge_levels or {}).items():
         level[b] = lv
