@@ -86,6 +86,8 @@ def test_config_validation():
         BRepConfig(patch_budget="area")
     with pytest.raises(ValueError, match="normal_scale"):
         BRepConfig(normal_scale=-1.0)
+    with pytest.raises(ValueError, match="extra_patches"):
+        BRepConfig(extra_patches=float("nan"))
 
 
 def test_refine_longest_edges_keeps_the_surface():

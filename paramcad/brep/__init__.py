@@ -113,6 +113,11 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     t = time.perf_counter()
     seg = segment(topo, config)
     sec["segment"] += time.perf_counter() - t
+    # refinement stops at max_patches, or, where the first segmentation already has more,
+    # at extra_patches more than it had
+    cap = config.max_patches
+    if seg.n_patches > cap:
+        cap = int(seg.n_patches * (1.0 + config.extra_patches))
     tol = config.tolerance
     rounds = 0
     geo: Geometry | None = None
@@ -126,12 +131,12 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         """A refined segmentation, or None when no round is left or the count would pass the maximum
         (``repair``: splits of invalid faces, which the maximum does not block: a valid solid comes first)."""
         nonlocal rounds
-        if rounds >= config.max_rounds or (seg.n_patches >= config.max_patches and not repair):
+        if rounds >= config.max_rounds or (seg.n_patches >= cap and not repair):
             return None
         t0 = time.perf_counter()
-        new = _refine(topo, seg, patches, config, split_analytic, limit=not repair)
+        new = _refine(topo, seg, patches, config, split_analytic, limit=not repair, cap=cap)
         sec["segment"] += time.perf_counter() - t0
-        if new is seg or (new.n_patches > config.max_patches and not repair):
+        if new is seg or (new.n_patches > cap and not repair):
             return None
         rounds += 1
         return new
@@ -231,16 +236,16 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
 
 def _refine(
     topo: Any, seg: Segmentation, patches: np.ndarray, config: BRepConfig, split_analytic: bool = False,
-    limit: bool = True,
+    limit: bool = True, cap: int | None = None,
 ) -> Segmentation:
     """Split the free-form patches among ``patches`` and turn analytic ones free-form
-    (or split them too, with ``split_analytic``). Returns ``seg`` itself when the
-    refined patches cannot all be made discs."""
+    (or split them too, with ``split_analytic``); with ``limit`` at most up to ``cap``
+    patches. Returns ``seg`` itself when the refined patches cannot all be made discs."""
     analytic = np.array([p for p in patches if seg.patch_primitive[p] >= 0], dtype=np.int64)
     free = np.array([p for p in patches if seg.patch_primitive[p] < 0], dtype=np.int64)
     try:
         if split_analytic:
-            return refine_segmentation(topo, seg, config, split=patches, limit=limit)
-        return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit)
+            return refine_segmentation(topo, seg, config, split=patches, limit=limit, cap=cap)
+        return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit, cap=cap)
     except GeometryError:
         return seg

@@ -21,6 +21,10 @@ class BRepConfig:
         stops at max_patches; splits that repair invalid faces do not); patch_margin : the first
         segmentation aims at ``min_patches * (1 + patch_margin)`` or what the
         curvature needs, whichever is larger.
+    extra_patches : where the first segmentation already has more than
+        max_patches (the disc rule gives 1,058 on a 25,000-point knob), the
+        refinement may still add this fraction of its count: the knob's benchmark
+        mesh stopped at 0.056 mm with no round run, a few patches over 0.05.
     degree_cap : highest B-spline degree of curves and surfaces.
     detect_analytic : detect planes and cylinders (exact analytic faces).
     primitive_distance : RANSAC inlier band, mm (None: 0.6 * tolerance).
@@ -65,6 +69,7 @@ class BRepConfig:
     min_patches: int = 100
     max_patches: int = 500
     patch_margin: float = 0.1
+    extra_patches: float = 0.1
     degree_cap: int = 3
     detect_analytic: bool = True
     primitive_distance: float | None = None
@@ -92,7 +97,7 @@ class BRepConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        pos = ("tolerance", "size_tolerance", "patch_margin", "normal_scale", "grow_angle_deg", "analytic_fraction", "max_patch_normal_deg",
+        pos = ("tolerance", "size_tolerance", "patch_margin", "extra_patches", "normal_scale", "grow_angle_deg", "analytic_fraction", "max_patch_normal_deg",
                "surface_smoothing", "boundary_weight", "accept_fraction", "curve_pole_spacing",
                "cylinder_min_span_deg", "max_cylinder_radius_ratio", "primitive_angle_deg")
         for name in pos:

@@ -893,13 +893,14 @@ def refine_segmentation(
     split: np.ndarray | list[int] = (),
     demote: np.ndarray | list[int] = (),
     limit: bool = True,
+    cap: int | None = None,
 ) -> Segmentation:
     """Split patches in two and/or turn analytic patches into free-form ones, then re-check.
 
     Patches with fewer than ``2 * min_patch_faces`` faces are not split.
-    With ``limit`` the patch count stays at or below ``max_patches`` (the largest of the
-    requested patches are split first); without it every requested patch is split
-    (the repair of invalid faces).
+    With ``limit`` the patch count stays at or below ``cap`` (default ``max_patches``;
+    the largest of the requested patches are split first); without it every requested
+    patch is split (the repair of invalid faces).
     """
     weights = _edge_weights(topo, config)
     labels = seg.labels.copy()
@@ -912,7 +913,7 @@ def refine_segmentation(
     if len(split):
         n_f = np.bincount(labels, minlength=len(prim))
         split = split[n_f[split] >= 2 * config.min_patch_faces]
-        room = (config.max_patches - len(prim)) // 2  # leave room for the disc fixes
+        room = ((config.max_patches if cap is None else cap) - len(prim)) // 2  # leave room for the disc fixes
         if limit and len(split) > room:
             area = np.bincount(labels, weights=topo.areas, minlength=len(prim))
             split = split[np.argsort(-area[split])][: max(room, 0)]
