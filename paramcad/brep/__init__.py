@@ -15,7 +15,9 @@ Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
                 the shell is closed by construction (no sewing);
 4. ``check``    BRepCheck, closedness, volume and area, two-sided distances;
                 patches over the tolerance are split (or turned from analytic
-                into free-form) and refitted, at most ``max_rounds`` times.
+                into free-form) and refitted, at most ``max_rounds`` times;
+                the best solid of the rounds is returned (valid first, then
+                the smaller Hausdorff distance).
 """
 
 from __future__ import annotations
@@ -126,6 +128,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     n_exact = 0
     levels: dict[int, int] = {}  # border -> escalation level, for this segmentation
     worst_prev = np.inf  # largest patch bound before the last split round
+    best: tuple[Any, ...] | None = None
 
     def refined(patches: np.ndarray, split_analytic: bool = False, repair: bool = False) -> Segmentation | None:
         """A refined segmentation, or None when no round is left or the count would pass the maximum
@@ -170,6 +173,11 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples)
         sec["check"] += time.perf_counter() - t
         m2b, b2m = (d_m2b, per_m2b), (d_b2m, per_b2m)
+        # the best solid so far (valid first, then the smaller Hausdorff distance): a split
+        # round can make one new patch worse than all before (knob: 0.056 -> 0.144 mm)
+        key = (not bad_faces, -float(max(d_m2b.max(), d_b2m.max())))
+        if best is None or key > best[0]:
+            best = (key, seg, geo, built, m2b, b2m, n_exact, per_edge)
         # faces over the tolerance whose own bound was fine: split / make free-form
         over = np.flatnonzero((np.maximum(per_m2b, per_b2m) > tol) & (bounds <= tol))
         if len(over):
@@ -185,7 +193,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                 levels[b] = levels.get(b, 0) + 1
             continue
         break
-    assert geo is not None and built is not None and m2b is not None and b2m is not None
+    assert best is not None
+    _, seg, geo, built, m2b, b2m, n_exact, per_edge = best
     t = time.perf_counter()
     valid, n_solids, n_shells, n_free, closed = topology_status(built.solid)
     vol_b, area_b = volume_area(built.solid)
