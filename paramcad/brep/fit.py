@@ -48,6 +48,7 @@ The OCP assembly of the solid from this geometry is in :mod:`paramcad.brep.assem
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -628,8 +629,13 @@ def fit_geometry(
     config: BRepConfig,
     max_repairs: int = 4,
     edge_levels: dict[int, int] | None = None,
+    cache: dict[bytes, FaceGeometry] | None = None,
 ) -> Geometry:
     """Corners, border curves and patch surfaces (module docstring, steps 1-4).
+
+    ``cache`` : free-form surface fits by their exact inputs (the patch's faces and its
+    border samples), kept by the caller between refinement rounds: a patch that a
+    round did not touch is not fitted again (the result is the same to the bit).
 
     Border curves that cross another border of a face they bound (in that
     face's parameter plane) are replaced by their chain's polyline (degree 1),
@@ -709,7 +715,7 @@ def fit_geometry(
             fits[e] = _fit_border(chains[e], models_of[e], tris[e], config, 2)
     lengths = [float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) for c in chains]
     curves = [cf for cf, _ in fits]
-    out = _fit_surfaces(topo, seg, frames, faces_of, curves, lengths, config)
+    out = _fit_surfaces(topo, seg, frames, faces_of, curves, lengths, config, cache)
     # consistency pass: a border between two free-form patches moves to the
     # middle of its two surfaces (keeping its end tangents), then the
     # surfaces are refitted to it; this halves the curve/surface gaps
@@ -737,7 +743,7 @@ def fit_geometry(
         curves = [cf for cf, _ in fits]  # keep the crossing-free set
         moved = False
     if moved:
-        out = _fit_surfaces(topo, seg, frames, faces_of, curves, lengths, config)
+        out = _fit_surfaces(topo, seg, frames, faces_of, curves, lengths, config, cache)
     edges = [
         EdgeGeometry(cf, cidx[int(bd.vertices[0])], cidx[int(bd.vertices[-1])], res)
         for cf, (_, res), bd in zip(curves, fits, seg.borders)
@@ -761,6 +767,7 @@ def _fit_surfaces(
     curves: list[CurveFit],
     lengths: list[float],
     config: BRepConfig,
+    cache: dict[bytes, FaceGeometry] | None = None,
 ) -> list[FaceGeometry]:
     out: list[FaceGeometry] = []
     for p in range(seg.n_patches):
@@ -768,7 +775,15 @@ def _fit_surfaces(
             out.append(frames[p])
             continue
         bnd = np.vstack([_curve_samples(curves[b], lengths[b]) for b, _ in seg.loops[p]])
-        out.append(_bspline_face(topo, faces_of[p], bnd, config, frames[p]))
+        faces = np.asarray(faces_of[p], dtype=np.int64)
+        key = hashlib.sha1(faces.tobytes() + np.ascontiguousarray(bnd).tobytes()).digest()
+        if cache is not None and key in cache:
+            out.append(cache[key])
+            continue
+        fg = _bspline_face(topo, faces, bnd, config, frames[p])
+        if cache is not None:
+            cache[key] = fg
+        out.append(fg)
     return out
 
 
