@@ -399,3 +399,18 @@ def test_border_curves_and_surfaces_follow_the_mesh():
     assert per_curve.max() <= SMALL.accept_fraction * tol, per_curve.max()
     assert np.mean(per_curve <= 0.6 * SMALL.accept_fraction * tol) >= 0.75
     assert geo.bounds.max() <= tol, geo.bounds.max()
+
+
+def test_surface_cache_returns_the_same_fits(sphere_parts):
+    """A second fit_geometry with the cache of the first fits nothing again and gives the same surfaces."""
+    topo, seg, geo = sphere_parts
+    cache: dict = {}
+    first = fit_geometry(topo, seg, SMALL, cache=cache)
+    n = len(cache)
+    assert n >= sum(fg.kind == "bspline" for fg in first.faces)
+    again = fit_geometry(topo, seg, SMALL, cache=cache)
+    assert len(cache) == n
+    for a, b, c in zip(geo.faces, first.faces, again.faces):
+        assert a.kind == b.kind == c.kind
+        if a.kind == "bspline":
+            assert np.array_equal(a.poles(), b.poles()) and c is b
