@@ -321,3 +321,27 @@ def test_ddim_clip_x0_bounds_the_estimate_and_is_a_no_op_when_loose():
     torch.testing.assert_close(clipped, abp**0.5 * x0 + (1 - abp) ** 0.5 * eps2, rtol=1e-5, atol=1e-5)
     with pytest.raises(SchedulerError, match="clip_x0"):
         s.step(eps, t, x, clip_x0=-1.0)
+
+
+@pytest.mark.parametrize("steps,max_off", [(200, 0.05), (1000, 0.02)])
+def test_ddim_with_the_point_set_posterior_lands_on_the_set(steps, max_off):
+    """Data uniform over a finite point set (a 'part' of 24 points on a ring, 0.26 apart, model
+    units): the exact E[eps | x_t] is a softmax over the set. Deterministic DDIM from pure noise,
+    with the x0 clamp on as in ``generate``, must put every sample on a point of the set and use
+    the whole set. The output is x0_hat at the last timestep (trailing spacing: t = 4 at 200
+    steps, noise 0.026; t = 0 at 1,000 steps), so a sample may sit that far off its point."""
+    from paramcad.benchmarks.generate import _oracle_eps
+
+    ang = torch.arange(24, dtype=torch.float64) * (2 * math.pi / 24)
+    ring = torch.stack([torch.cos(ang), torch.sin(ang), 0.1 * torch.sin(3 * ang)], dim=1)[None]  # (1, 24, 3)
+    sched = DDIMScheduler()
+    sched.set_timesteps(steps)
+    x = torch.randn(1, 512, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    for t in (int(v) for v in sched.timesteps):
+        ab = float(sched.alphas_cumprod[t])
+        eps = _oracle_eps(ring, x / math.sqrt(ab), torch.zeros_like(x), ab)
+        x = sched.step(eps, t, x, eta=0.0, clip_x0=3.0)
+    d = torch.cdist(x[0], ring[0])
+    assert float(d.min(dim=1).values.max()) < max_off
+    hit = torch.bincount(d.argmin(dim=1), minlength=24)
+    assert int((hit > 0).sum()) == 24 and int(hit.max()) < 4 * 512 / 24
