@@ -9,7 +9,9 @@ Timestep spacing (``set_timesteps``), for n inference steps over T:
 
 * ``"trailing"`` (default): t_i = round((n - i) T / n) - 1, i = 0..n-1, so the
   first step is t = T - 1, where training put the noisiest inputs (Lin et al.
-  2024, "Common diffusion noise schedules and sample steps are flawed").
+  2024, "Common diffusion noise schedules and sample steps are flawed"). The
+  last step is then t = T / n - 1, and the sample is x0_hat there: t = 4
+  (noise sqrt(1 - alpha_bar) = 0.026) at 200 steps, t = 49 (0.17) at 20 steps.
 * ``"leading"``: t_i = (n - 1 - i) * (T // n) (the original DDIM code).
 * ``"linspace"``: round(linspace(T - 1, 0, n)).
 
