@@ -52,7 +52,10 @@ class BRepConfig:
         meshes splits and merges of small patches can cycle without end).
     crease_weight : geodesic k-means edge length factor ``1 + crease_weight (1 - cos)``.
     lloyd_iterations : geodesic Lloyd iterations of the k-means segmentation.
-    min_patch_faces : smaller patches are merged into a neighbour.
+    min_patch_faces : smaller patches are merged into a neighbour (and only patches with
+        twice as many faces are split). 4, not 6 (the first version): on a 25,000-point
+        knob the last patch over 0.05 mm had 11 faces across a crease and could not be
+        split; with 4 the solid meets every check (Hausdorff 0.048 mm, 1,125 patches).
     surface_grids : pole counts per direction tried for a free-form patch, in order.
     surface_smoothing : weight of the second-difference penalty on the pole net.
     boundary_weight : weight of the shared border curves in a patch's surface fit.
@@ -86,7 +89,7 @@ class BRepConfig:
     spread_rounds: int = 12
     crease_weight: float = 10.0
     lloyd_iterations: int = 4
-    min_patch_faces: int = 6
+    min_patch_faces: int = 4
     surface_grids: tuple[int, ...] = (4, 5, 6, 8, 10, 12)
     surface_smoothing: float = 1e-6
     boundary_weight: float = 10.0
