@@ -556,9 +556,9 @@ def _bspline_face(
     of 252 of 1,983 patches over) but bulged between the samples (a noisy
     filleted box: B-Rep -> mesh 0.045 -> 0.087 mm). The first version also
     stopped when a grid lowered the bound by less than 5 %; on a 25,000-point
-    knob that left 86 of
-    1,058 patches over the tolerance at 4 x 4 or 5 x 5 poles, where 8 x 8 to
-    12 x 12 met it (13 left over without the rule, fit 24 -> 29 s).
+    knob that left 86 of 1,058 patches over the tolerance at 4 x 4 or 5 x 5
+    poles, where 8 x 8 to 12 x 12 met it (13 left over without the rule, fit
+    24 -> 29 s).
     """
     fr = frame if frame is not None else _frame_face(topo, faces)
     c, e1, e2, n = fr.origin, fr.e1, fr.e2, fr.normal
