@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from paramcad.brep import BRepConfig, fit_brep
 from paramcad.brep.bspline import (
+    CurveFit,
     basis_matrix,
     chord_parameters,
     clamped_knots,
@@ -19,7 +20,7 @@ from paramcad.brep.bspline import (
     greville,
 )
 from paramcad.brep.assemble import _occ_curve2d, _occ_curve3d, _occ_surface, _pcurve
-from paramcad.brep.fit import fit_geometry
+from paramcad.brep.fit import fit_geometry, wire_crossings
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
 from paramcad.brep.segment import extract_borders, gauss_map_areas, patch_is_disc, scale_normals, segment
 from paramcad.errors import GeometryError
@@ -402,7 +403,7 @@ def test_border_curves_and_surfaces_follow_the_mesh():
 
 
 def test_surface_cache_returns_the_same_fits(sphere_parts):
-    """A second fit_geometry with the cache of the first fits nothing again and gives the same surfaces."""
+    """A second fit_geometry with the cache of the first fits nothing again and gives the same curves and surfaces."""
     topo, seg, geo = sphere_parts
     cache: dict = {}
     first = fit_geometry(topo, seg, SMALL, cache=cache)
@@ -414,3 +415,28 @@ def test_surface_cache_returns_the_same_fits(sphere_parts):
         assert a.kind == b.kind == c.kind
         if a.kind == "bspline":
             assert np.array_equal(a.poles(), b.poles()) and c is b
+    assert len(first.edges) == len(geo.edges) == len(again.edges)
+    for a, b, c in zip(geo.edges, first.edges, again.edges):
+        # the same curve with a cache as without, and again from the filled cache
+        for x in (b, c):
+            assert np.array_equal(a.curve.poles, x.curve.poles) and np.array_equal(a.curve.knots, x.curve.knots)
+
+
+def test_wire_crossings_cache_follows_the_curves(sphere_parts):
+    """A planted crossing is found with and without the cache, and the cache does not hide a changed curve."""
+    topo, seg, geo = sphere_parts
+    curves = [eg.curve for eg in geo.edges]
+    cache: dict = {}
+    assert wire_crossings(seg, geo.faces, curves) == wire_crossings(seg, geo.faces, curves, cache) == set()
+    p = next(q for q, loop in enumerate(seg.loops) if len(loop) >= 4)
+    b1, b2 = seg.loops[p][0][0], seg.loops[p][2][0]  # two borders of one face that do not meet
+    centre = topo.centroids[seg.labels == p].mean(axis=0)
+    far = curves[b2](np.array([0.5]))[0]
+    far = far + 0.5 * (far - centre)  # beyond b2, outside the face
+    a, z = curves[b1](np.array([0.0, 1.0]))
+    planted = list(curves)
+    planted[b1] = CurveFit(np.array([a, far, z]), np.array([0.0, 0.0, 0.5, 1.0, 1.0]), 1)
+    found = wire_crossings(seg, geo.faces, planted)
+    assert (min(b1, b2), max(b1, b2)) in found
+    assert wire_crossings(seg, geo.faces, planted, cache) == found
+    assert wire_crossings(seg, geo.faces, curves, cache) == set()

@@ -129,7 +129,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     levels: dict[int, int] = {}  # border -> escalation level, for this segmentation
     worst_prev = np.inf  # largest patch bound before the last split round
     best: tuple[Any, ...] | None = None
-    surface_cache: dict[bytes, Any] = {}  # patch surfaces by their inputs, across rounds
+    surface_cache: dict[bytes, Any] = {}  # border curves and patch surfaces by their inputs, across rounds
 
     def refined(patches: np.ndarray, split_analytic: bool = False, repair: bool = False) -> Segmentation | None:
         """A refined segmentation, or None when no round is left or the count would pass the maximum

@@ -2,7 +2,7 @@
 
 A border curve between two free-form patches is fitted to its chain of mesh
 vertices, sampled, moved onto "the surface" and refitted
-(:func:`paramcad.brep.fit._fit_border`). That surface is the mesh itself:
+(:func:`paramcad.brep.borders._fit_border`). That surface is the mesh itself:
 the triangles within two rings of the chain, and a point moves to its
 closest point on them (``trimesh.triangles.closest_point``, among the
 ``candidates`` triangles with the nearest centroids).
