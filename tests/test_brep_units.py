@@ -440,3 +440,33 @@ def test_wire_crossings_cache_follows_the_curves(sphere_parts):
     assert (min(b1, b2), max(b1, b2)) in found
     assert wire_crossings(seg, geo.faces, planted, cache) == found
     assert wire_crossings(seg, geo.faces, curves, cache) == set()
+
+
+def test_mesh_to_brep_cache_gives_the_same_distances(sphere_parts):
+    """The per-patch cache of mesh -> B-Rep distances returns the uncached figures, and is keyed by the surface."""
+    from dataclasses import replace
+
+    from paramcad.brep.assemble import build_solid
+    from paramcad.brep.check import mesh_to_brep
+
+    topo, seg, geo = sphere_parts
+    built = build_solid(seg, geo)
+    # exact projections as well (every sample over 0), then the bound alone (the moved surface below)
+    exact = mesh_to_brep(topo, seg, geo, built.surfaces, 0.05, exact_above=0.0)
+    assert np.array_equal(exact[0], mesh_to_brep(topo, seg, geo, built.surfaces, 0.05, exact_above=0.0, cache={})[0])
+    plain = mesh_to_brep(topo, seg, geo, built.surfaces, 0.05, exact_above=1e9)
+    cache: dict = {}
+    first = mesh_to_brep(topo, seg, geo, built.surfaces, 0.05, exact_above=1e9, cache=cache)
+    assert len(cache) == seg.n_patches
+    again = mesh_to_brep(topo, seg, geo, built.surfaces, 0.05, exact_above=1e9, cache=cache)
+    assert len(cache) == seg.n_patches
+    for a, b, c in zip(plain, first, again):
+        assert np.array_equal(a, b) and np.array_equal(a, c)
+    # a moved surface is a new key: its distances are measured again
+    p = next(q for q, fg in enumerate(geo.faces) if fg.kind == "bspline")
+    faces = list(geo.faces)
+    faces[p] = replace(faces[p], origin=faces[p].origin + 0.1 * faces[p].normal)
+    moved = replace(geo, faces=tuple(faces))
+    d, per, _ = mesh_to_brep(topo, seg, moved, built.surfaces, 0.05, exact_above=1e9, cache=cache)
+    assert len(cache) == seg.n_patches + 1
+    assert abs(per[p] - 0.1) < 0.1 and per[p] != plain[1][p]

@@ -169,7 +169,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                 seg, levels = new, {}
                 continue
         t = time.perf_counter()
-        d_m2b, per_m2b, n_exact = mesh_to_brep(topo, seg, geo, built.surfaces, tol)
+        d_m2b, per_m2b, n_exact = mesh_to_brep(topo, seg, geo, built.surfaces, tol, cache=surface_cache)
         areas = np.bincount(seg.labels, weights=topo.areas, minlength=seg.n_patches)
         d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples)
         sec["check"] += time.perf_counter() - t

@@ -23,6 +23,7 @@ Distances, both ways, on points of the actual OCCT geometry:
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -217,11 +218,14 @@ def mesh_to_brep(
     surfaces: Sequence[Any],
     tolerance: float,
     exact_above: float = 0.5,
+    cache: dict[bytes, Any] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Mesh -> B-Rep distances (module docstring).
 
     Returns the distance of every sample (7 per triangle, mm), the largest per
-    patch, and the number of samples measured exactly.
+    patch, and the number of samples measured exactly. ``cache`` : each patch's
+    distances by its faces and its surface (frame, heights, knots), across the
+    refinement rounds of one fit.
     """
     from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
     from OCP.gp import gp_Pnt
@@ -231,6 +235,15 @@ def mesh_to_brep(
     per_patch = np.zeros(seg.n_patches)
     n_exact = 0
     for p, faces in enumerate(faces_of):
+        key = b""
+        if cache is not None:
+            key = _patch_key(faces, geo.faces[p], tolerance, exact_above)
+            if key in cache:
+                d, k = cache[key]
+                n_exact += k
+                per_patch[p] = d.max()
+                out.append(d)
+                continue
         tri = topo.vertices[topo.faces[faces]]
         pts = np.einsum("sj,kjd->ksd", BARYCENTRIC, tri).reshape(-1, 3)
         d = geo.faces[p].deviation(pts)
@@ -253,9 +266,25 @@ def mesh_to_brep(
                 if one.NbPoints() > 0:
                     d[i] = min(d[i], float(one.LowerDistance()))
             n_exact += len(hot)
+        if cache is not None:
+            cache[key] = (d, len(hot))
         per_patch[p] = d.max()
         out.append(d)
     return np.concatenate(out), per_patch, n_exact
+
+
+def _patch_key(faces: np.ndarray, fg: Any, tolerance: float, exact_above: float) -> bytes:
+    """The exact inputs of one patch's mesh -> B-Rep distances, hashed."""
+    h = hashlib.sha1(b"m2b" + fg.kind.encode() + bytes([fg.direct]))
+    h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
+    for a in (fg.origin, fg.e1, fg.e2, fg.normal, fg.radius, tolerance, exact_above):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    if fg.field is not None:
+        hf = fg.field
+        for a in (hf.heights, hf.knots_u, hf.knots_v):
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        h.update(bytes([hf.degree_u, hf.degree_v]))
+    return h.digest()
 
 
 def _face_points(face: Any, n: int) -> np.ndarray:
