@@ -129,8 +129,9 @@ def _check_step_round_trip(r: BRepResult, tmp_path, name: str) -> None:
     vol, area = volume_area(back.shape)
     # read back, every face of the clean sphere is 0.01-0.05 mm^2 smaller: -1.2e-4 in all
     # (-4e-5 while the border curves lay on one cubic per chain, further from the mesh; the
-    # edge tolerance, 3D curve against pcurves, rose from 0.033 to 0.039 mm). Why the reader
-    # shrinks the faces is not established.
+    # edge tolerance, 3D curve against pcurves, rose from 0.033 to 0.039 mm). OCCT's reader
+    # rebuilds the pcurves of free-form faces whose border curves lie off their surface by more
+    # than the file's uncertainty (docs/brep.md, measured in session 7).
     assert vol == pytest.approx(r.report.volume_brep, rel=2e-4)
     assert area == pytest.approx(r.report.area_brep, rel=2e-4)
 
