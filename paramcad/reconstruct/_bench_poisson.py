@@ -60,7 +60,7 @@ def evaluate(v: np.ndarray, f: np.ndarray, truth, shape: str) -> dict:
         man = manifold3d.Manifold(manifold3d.Mesh(
             part.vertices.astype(np.float32), part.faces.astype(np.uint32)))
         man_ok = man.status() == manifold3d.Error.NoError and not man.is_empty()
-    except (RuntimeError, ValueError, TypeError):  # manifold3d rejects the mesh outright: not manifold
+    except (RuntimeError, ValueError, TypeError, getattr(manifold3d, "ManifoldError", RuntimeError)):  # rejected outright
         man_ok = False
     d_rt = truth(part.vertices)
     gen = {"sphere": A.sphere, "torus": A.torus, "shell": A.box_shell}[shape]

@@ -167,7 +167,13 @@ def _manifold3d_status(v: np.ndarray, f: np.ndarray) -> str:
         vert_properties=np.ascontiguousarray(v, dtype=np.float32),
         tri_verts=np.ascontiguousarray(f, dtype=np.uint32),
     )
-    status = manifold3d.Manifold(mesh).status()
+    try:
+        status = manifold3d.Manifold(mesh).status()
+    except Exception as exc:  # manifold3d >= 4 raises ManifoldError("Not manifold") instead
+        if type(exc).__name__ != "ManifoldError":
+            raise
+        # the message spells the status name in words: "Not manifold" -> "NotManifold"
+        return "".join(w[:1].upper() + w[1:] for w in str(exc).split()) or "ManifoldError"
     return str(status.name) if hasattr(status, "name") else str(status)
 
 
