@@ -50,6 +50,12 @@ class BRepConfig:
     spread_rounds : rounds of the segmentation's disc loop that enforce
         ``max_patch_normal_deg``; later rounds accept every disc (on noisy
         meshes splits and merges of small patches can cycle without end).
+    peel_round : from this round of the disc loop on (or after 3 failed splits of
+        the same patch), a patch that is still not a disc is cut into disc pieces
+        (:func:`paramcad.brep.discs.peel_discs`) instead of split by 2-means; the
+        pieces are not merged again. Without it, the few small patches around a
+        mesh's tiny handles split and merge for 40 rounds and the segmentation
+        fails (2 of 3,303 patches on a 2,048-point radome).
     crease_weight : geodesic k-means edge length factor ``1 + crease_weight (1 - cos)``.
     lloyd_iterations : geodesic Lloyd iterations of the k-means segmentation.
     min_patch_faces : smaller patches are merged into a neighbour (and only patches with
@@ -87,6 +93,7 @@ class BRepConfig:
     normal_scale: float = 2.0
     patch_budget: str = "gauss_map"
     spread_rounds: int = 12
+    peel_round: int = 16
     crease_weight: float = 10.0
     lloyd_iterations: int = 4
     min_patch_faces: int = 4
@@ -123,7 +130,8 @@ class BRepConfig:
             raise ValueError(f"BRepConfig.surface_grids must be pole counts >= 2, got {self.surface_grids!r}")
         if not (0 < self.primitive_angle_deg < 90 and 0 < self.max_patch_normal_deg < 90):
             raise ValueError("BRepConfig: angles must lie in (0, 90) degrees")
-        for name in ("max_rounds", "lloyd_iterations", "min_patch_faces", "check_samples", "spread_rounds"):
+        for name in ("max_rounds", "lloyd_iterations", "min_patch_faces", "check_samples", "spread_rounds",
+                     "peel_round"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"BRepConfig.{name} must be >= 0")
 

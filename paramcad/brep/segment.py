@@ -53,6 +53,7 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from paramcad.brep.config import BRepConfig
+from paramcad.brep.discs import half_edges, patch_is_disc, peel_discs
 from paramcad.brep.mesh import MeshTopology
 from paramcad.errors import GeometryError
 from paramcad.primitives import Cylinder, Plane, detect_primitives, fit_cylinder, fit_plane
@@ -87,6 +88,9 @@ class Segmentation:
         ``(border id, forward)`` in the loop's order (counter-clockwise seen
         from outside); ``forward`` says whether the loop runs along the border's
         vertex order.
+    locked : (F,) bool or None, faces of the disc pieces cut by
+        :func:`paramcad.brep.discs.peel_discs`; their patches are neither merged
+        into a neighbour nor merged into (that would undo the cut).
     """
 
     labels: np.ndarray = field(repr=False)
@@ -95,6 +99,7 @@ class Segmentation:
     corners: np.ndarray = field(repr=False)
     borders: tuple[Border, ...] = field(repr=False)
     loops: tuple[tuple[tuple[int, bool], ...], ...] = field(repr=False)
+    locked: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def n_patches(self) -> int:
@@ -434,54 +439,6 @@ def _kmeans(
 # ------------------------------------------------------------ patch checks
 
 
-def _half_edges(topo: MeshTopology, labels: np.ndarray) -> tuple[int, int, np.ndarray, np.ndarray,
-                                                                  np.ndarray, np.ndarray]:
-    """Flattened half-edges a -> b of every face: (nv, patches, a, b, twin face, label of the face)."""
-    nf = len(topo.faces)
-    fi = np.repeat(np.arange(nf), 3)
-    a = topo.faces.reshape(-1)
-    b = topo.faces[:, [1, 2, 0]].reshape(-1)
-    g = topo.twin_face.reshape(-1)
-    return len(topo.vertices), int(labels.max()) + 1, a, b, g, labels[fi]
-
-
-def _patch_stats(topo: MeshTopology, labels: np.ndarray) -> dict[str, np.ndarray]:
-    """Per patch: faces, chi, boundary loops, pinched; vectorised over all patches."""
-    nv, p, a, b, g, lab = _half_edges(topo, labels)
-    bnd = lab != labels[g]
-    n_f = np.bincount(labels, minlength=p)
-    n_b = np.bincount(lab[bnd], minlength=p)
-    n_e = (3 * n_f + n_b) // 2
-    pv = np.unique(lab * nv + a)
-    n_v = np.bincount(pv // nv, minlength=p)
-    chi = n_v - n_e + n_f
-    ba, bb, bl = a[bnd], b[bnd], lab[bnd]
-    key = bl * nv + ba
-    uk, cnt = np.unique(key, return_counts=True)
-    pinched = np.zeros(p, dtype=bool)
-    pinched[(uk[cnt > 1] // nv)] = True
-    # boundary loops: successor of (l, a -> b) is the boundary half-edge (l, b -> .)
-    order = np.argsort(key)
-    nxt_key = bl * nv + bb
-    pos = np.searchsorted(key[order], nxt_key)
-    pos = np.clip(pos, 0, len(order) - 1)
-    ok = key[order][pos] == nxt_key
-    hb = np.arange(len(key))
-    loops = np.zeros(p, dtype=np.int64)
-    if len(key):
-        gr = coo_matrix((np.ones(int(ok.sum())), (hb[ok], order[pos[ok]])), shape=(len(key), len(key)))
-        _, comp = connected_components(gr, directed=False)
-        pairs = np.unique(np.column_stack([bl, comp]), axis=0)
-        loops = np.bincount(pairs[:, 0], minlength=p)
-    return {"faces": n_f, "chi": chi, "loops": loops, "pinched": pinched, "boundary": n_b}
-
-
-def patch_is_disc(topo: MeshTopology, labels: np.ndarray) -> np.ndarray:
-    """(P,) bool: the patch is a topological disc (connected patches assumed)."""
-    s = _patch_stats(topo, labels)
-    return (s["chi"] == 1) & (s["loops"] == 1) & ~s["pinched"] & (s["boundary"] > 0)
-
-
 def _normal_spread_ok(topo: MeshTopology, labels: np.ndarray, p: int, config: BRepConfig,
                       normals: np.ndarray) -> np.ndarray:
     m = np.stack([np.bincount(labels, weights=topo.areas * normals[:, j], minlength=p) for j in range(3)], axis=1)
@@ -525,13 +482,21 @@ def _merge_small(
     primitives: list[Plane | Cylinder],
     config: BRepConfig,
     force: np.ndarray | None = None,
+    locked: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Merge patches under ``min_patch_faces`` (or flagged in ``force``) into a neighbour."""
+    """Merge patches under ``min_patch_faces`` (or flagged in ``force``) into a neighbour.
+
+    locked : (F,) bool; patches of locked faces are neither merged nor merge targets.
+    """
     p = len(prim)
     n_f = np.bincount(labels, minlength=p)
     small = n_f < config.min_patch_faces
     if force is not None:
         small |= force
+    held = np.zeros(p, dtype=bool)
+    if locked is not None and locked.any():
+        held[labels[locked]] = True
+        small &= ~held
     if not small.any() or p < 2:
         return labels, prim
     fi = np.repeat(np.arange(len(labels)), 3)
@@ -541,7 +506,7 @@ def _merge_small(
     target = np.arange(p)
     tol = config.analytic_fraction * config.tolerance
     for q in np.flatnonzero(small)[np.argsort(n_f[small])]:
-        rows = pairs[:, 0] == q
+        rows = (pairs[:, 0] == q) & ~held[pairs[:, 1]]
         nb, c = pairs[rows, 1], cnt[rows]
         if len(nb) == 0:
             continue
@@ -600,7 +565,8 @@ def _split_patches(
 
 
 def _smooth_borders(
-    topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, iterations: int = 3
+    topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, iterations: int = 3,
+    locked: np.ndarray | None = None,
 ) -> np.ndarray:
     """Move a face to the patch that holds two of its three neighbours.
 
@@ -614,6 +580,10 @@ def _smooth_borders(
         own = labels
         cand = np.where(nb[:, 0] == nb[:, 1], nb[:, 0], np.where(nb[:, 1] == nb[:, 2], nb[:, 1], np.where(nb[:, 0] == nb[:, 2], nb[:, 0], own)))
         move = (cand != own) & (prim[cand] == prim[own])
+        if locked is not None:  # peeled disc pieces keep their faces and take none
+            held = np.zeros(int(labels.max()) + 1, dtype=bool)
+            held[labels[locked]] = True
+            move &= ~held[own] & ~held[cand]
         if not move.any():
             break
         labels[move] = cand[move]
@@ -628,11 +598,19 @@ def _enforce(
     config: BRepConfig,
     weights: tuple[np.ndarray, np.ndarray, np.ndarray],
     normals: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
+    locked: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The disc loop of step 4; returns labels, primitives per patch and the locked faces.
+
+    A patch that is still no disc after 3 failed splits, or at round
+    ``config.peel_round``, is cut into disc pieces (:func:`peel_discs`), which
+    are locked against merges from then on.
+    """
+    locked = np.zeros(len(labels), dtype=bool) if locked is None else locked.copy()
     tries: dict[tuple[int, int], int] = {}  # (first face, size) of a patch -> failed splits
     for round_ in range(40):
         labels, prim = _split_components(topo, labels, prim)
-        labels, prim = _merge_small(topo, labels, prim, primitives, config)
+        labels, prim = _merge_small(topo, labels, prim, primitives, config, locked=locked)
         labels, prim = _split_components(topo, labels, prim)
         p = len(prim)
         disc = patch_is_disc(topo, labels)
@@ -640,14 +618,17 @@ def _enforce(
         n_f = np.bincount(labels, minlength=p)
         first = np.full(p, len(labels))
         np.minimum.at(first, labels, np.arange(len(labels)))
+        tried = np.array([tries.get((int(first[q]), int(n_f[q])), 0) for q in range(p)])
         # a disc that keeps coming back from its splits (a noisy sliver's normal)
         # is accepted as it is: the height-field condition is soft, discs are not
-        hopeless = np.array([tries.get((int(first[q]), int(n_f[q])), 0) >= 3 for q in range(p)])
+        hopeless = tried >= 3
         # splits and merges of small noisy patches can cycle without repeating a
         # patch exactly (measured on Poisson meshes of 2,048-point clouds: ~108
         # height-field failures every round for 40 rounds); from round
         # ``config.spread_rounds`` on, every disc is accepted
         hopeless |= round_ >= config.spread_rounds
+        if locked.any():  # peeled pieces are discs; their normal spread is what the cut left
+            hopeless[labels[locked]] = True
         ok = disc & (spread | (prim >= 0) | hopeless)
         bad = np.flatnonzero(~ok)
         cyl = [q for q in range(p) if prim[q] >= 0 and isinstance(primitives[prim[q]], Cylinder) and ok[q]]
@@ -656,7 +637,12 @@ def _enforce(
             wrap = [q for q in cyl if not _cylinder_span_ok(topo, faces_of[q], primitives[prim[q]])]
             bad = np.union1d(bad, np.array(wrap, dtype=np.int64))
         if len(bad) == 0:
-            return labels, prim
+            return labels, prim, locked
+        # patches around a tiny handle that splits and merges cannot make discs: cut them
+        peel = bad[~disc[bad] & ((tried[bad] >= 3) | (round_ >= config.peel_round))]
+        if len(peel):
+            labels, prim = _peel(topo, labels, prim, peel, locked)
+            continue
         for q in bad:
             key = (int(first[q]), int(n_f[q]))
             tries[key] = tries.get(key, 0) + 1
@@ -665,12 +651,33 @@ def _enforce(
         if len(tiny):
             force = np.zeros(p, dtype=bool)
             force[tiny] = True
-            labels, prim = _merge_small(topo, labels, prim, primitives, config, force)
+            labels, prim = _merge_small(topo, labels, prim, primitives, config, force, locked=locked)
             if len(big):  # labels changed: recompute next round
                 continue
         if len(big):
             labels, prim = _split_patches(topo, labels, prim, big, config, weights)
     raise GeometryError("segmentation: could not make every patch a disc in 40 rounds")
+
+
+def _peel(
+    topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, which: np.ndarray, locked: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cut the patches in ``which`` into disc pieces; their faces are locked (in place)."""
+    new = labels.copy()
+    extra: list[int] = []
+    base = int(labels.max()) + 1
+    for q in which:
+        faces = np.flatnonzero(labels == q)
+        locked[faces] = True
+        for piece in peel_discs(topo, faces)[1:]:  # the first piece keeps the label
+            new[piece] = base + len(extra)
+            extra.append(int(prim[q]))
+    return _relabel_with(new, np.concatenate([prim, np.array(extra, dtype=np.int64)]))
+
+
+def _relabel_with(labels: np.ndarray, prim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    new, old = _relabel(labels)
+    return new, prim[old]
 
 
 def _ensure_count(
@@ -681,7 +688,8 @@ def _ensure_count(
     config: BRepConfig,
     weights: tuple[np.ndarray, np.ndarray, np.ndarray],
     normals: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
+    locked: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Split the largest patches until at least ``min_patches`` exist."""
     for _ in range(20):
         p = len(prim)
@@ -691,8 +699,8 @@ def _ensure_count(
         nsplit = min(config.min_patches - p, p)
         which = np.argsort(-area)[:nsplit]
         labels, prim = _split_patches(topo, labels, prim, which, config, weights)
-        labels, prim = _enforce(topo, labels, prim, primitives, config, weights, normals)
-    return labels, prim
+        labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights, normals, locked)
+    return labels, prim, locked
 
 
 # ----------------------------------------------------------------- borders
@@ -707,7 +715,7 @@ def extract_borders(
     corner, and borders whose two ends are one corner, get extra corners so
     that every border joins two distinct corners.
     """
-    nv, p, a, b, g, lab = _half_edges(topo, labels)
+    nv, p, a, b, g, lab = half_edges(topo, labels)
     eid = topo.face_edges.reshape(-1)
     rlab = labels[g]
     bnd = np.flatnonzero(lab != rlab)
@@ -880,10 +888,10 @@ def _segment(topo: MeshTopology, config: BRepConfig, analytic: bool, normals: np
     first_face[labels] = np.arange(n)
     prim = kinds[region[first_face]].astype(np.int64)
     labels = _smooth_borders(topo, labels, prim)
-    labels, prim = _enforce(topo, labels, prim, primitives, config, weights, normals)
-    labels, prim = _ensure_count(topo, labels, prim, primitives, config, weights, normals)
+    labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights, normals)
+    labels, prim, locked = _ensure_count(topo, labels, prim, primitives, config, weights, normals, locked)
     corners, borders, loops = extract_borders(topo, labels)
-    return Segmentation(labels, prim, tuple(primitives), corners, borders, loops)
+    return Segmentation(labels, prim, tuple(primitives), corners, borders, loops, locked)
 
 
 def refine_segmentation(
@@ -918,7 +926,8 @@ def refine_segmentation(
             area = np.bincount(labels, weights=topo.areas, minlength=len(prim))
             split = split[np.argsort(-area[split])][: max(room, 0)]
         labels, prim = _split_patches(topo, labels, prim, split, config, weights)
-    labels = _smooth_borders(topo, labels, prim)
-    labels, prim = _enforce(topo, labels, prim, primitives, config, weights, scale_normals(topo, config.normal_scale))
+    labels = _smooth_borders(topo, labels, prim, locked=seg.locked)
+    labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights,
+                                    scale_normals(topo, config.normal_scale), seg.locked)
     corners, borders, loops = extract_borders(topo, labels)
-    return Segmentation(labels, prim, tuple(primitives), corners, borders, loops)
+    return Segmentation(labels, prim, tuple(primitives), corners, borders, loops, locked)

@@ -1,0 +1,129 @@
+"""Disc topology of patches and the peeling of non-disc patches (paramcad.brep.discs)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from paramcad.brep import BRepConfig
+from paramcad.brep.discs import patch_is_disc, patch_stats, peel_discs
+from paramcad.brep.mesh import mesh_topology
+
+
+def _torus_topo(major: int = 32, minor: int = 12):
+    m = trimesh.creation.torus(20.0, 5.0, major_sections=major, minor_sections=minor)
+    return mesh_topology(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
+
+
+def _ring_band(topo, width_deg: float = 25.0) -> np.ndarray:
+    """Faces of the torus whose centroid angle about z lies within width_deg of 0: an annulus."""
+    c = topo.vertices[topo.faces].mean(axis=1)
+    ang = np.degrees(np.arctan2(c[:, 1], c[:, 0]))
+    return np.flatnonzero(np.abs(ang) < width_deg)
+
+
+def _labels(n_faces: int, pieces: list[np.ndarray]) -> np.ndarray:
+    lab = np.zeros(n_faces, dtype=np.int64)  # label 0: everything else
+    for i, p in enumerate(pieces):
+        lab[p] = i + 1
+    return lab
+
+
+def test_patch_stats_of_an_annulus_and_a_disc():
+    topo = _torus_topo()
+    band = _ring_band(topo)  # a tube slice: a cylinder (annulus), chi 0, two loops
+    lab = np.zeros(len(topo.faces), dtype=np.int64)
+    lab[band] = 1
+    s = patch_stats(topo, lab)
+    assert s["chi"][1] == 0 and s["loops"][1] == 2
+    assert not patch_is_disc(topo, lab)[1]
+    lab2 = np.zeros(len(topo.faces), dtype=np.int64)
+    lab2[band[:1]] = 1
+    assert patch_is_disc(topo, lab2)[1]
+
+
+def test_peel_cuts_an_annulus_into_discs():
+    topo = _torus_topo()
+    band = _ring_band(topo)
+    pieces = peel_discs(topo, band)
+    assert len(pieces) >= 2  # an annulus is no disc: at least one cut
+    assert np.array_equal(np.sort(np.concatenate(pieces)), np.sort(band))  # a partition
+    assert patch_is_disc(topo, _labels(len(topo.faces), pieces))[1:].all()
+    # greedy growth keeps the pieces large: most of the band is one disc
+    assert max(len(p) for p in pieces) >= 0.5 * len(band)
+
+
+def test_peel_leaves_a_disc_whole():
+    topo = _torus_topo()
+    band = _ring_band(topo)
+    c = topo.vertices[topo.faces[band]].mean(axis=1)
+    half = band[c[:, 2] > 0]  # the upper half of the band: a disc
+    assert patch_is_disc(topo, _labels(len(topo.faces), [half]))[1]
+    pieces = peel_discs(topo, half)
+    assert len(pieces) == 1 and np.array_equal(pieces[0], np.sort(half))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), size=st.integers(1, 400))
+def test_peel_gives_discs_for_any_face_set(seed, size):
+    """Random face sets of a torus (any topology, possibly disconnected): the pieces
+    partition the set and every piece is an edge-connected topological disc."""
+    topo = _torus_topo(24, 10)
+    rng = np.random.default_rng(seed)
+    # a random walk region plus scattered faces: handles, holes and islands all occur
+    f = int(rng.integers(len(topo.faces)))
+    region = {f}
+    for _ in range(size):
+        f = int(topo.twin_face[f, rng.integers(3)])
+        region.add(f)
+        if rng.random() < 0.05:
+            region.add(int(rng.integers(len(topo.faces))))
+    faces = np.array(sorted(region))
+    pieces = peel_discs(topo, faces)
+    assert np.array_equal(np.sort(np.concatenate(pieces)), faces)
+    lab = _labels(len(topo.faces), pieces)
+    assert patch_is_disc(topo, lab)[1:].all()
+    # edge-connected: one component per piece
+    for p in pieces:
+        inside = np.zeros(len(topo.faces), dtype=bool)
+        inside[p] = True
+        seen, stack = {int(p[0])}, [int(p[0])]
+        while stack:
+            x = stack.pop()
+            for g in topo.twin_face[x]:
+                if inside[g] and int(g) not in seen:
+                    seen.add(int(g))
+                    stack.append(int(g))
+        assert len(seen) == len(p)
+
+
+def test_enforce_peels_a_patch_that_stays_an_annulus():
+    """A planted annulus patch under peel_round=0 is cut at once; the pieces are locked
+    and no later merge of the disc loop glues them back."""
+    seg_mod = __import__("paramcad.brep.segment", fromlist=["_enforce"])
+    topo = _torus_topo()
+    band = _ring_band(topo, 12.0)
+    c = topo.vertices[topo.faces].mean(axis=1)
+    labels = np.where(np.degrees(np.arctan2(c[:, 1], c[:, 0])) > 0, 0, 1).astype(np.int64)
+    labels[band] = 2  # two big patches (each an annulus too) and the planted small band
+    prim = np.full(3, -1, dtype=np.int64)
+    cfg = BRepConfig(peel_round=0, min_patch_faces=4)
+    weights = seg_mod._edge_weights(topo, cfg)
+    normals = seg_mod.scale_normals(topo, cfg.normal_scale)
+    new, new_prim, locked = seg_mod._enforce(topo, labels, prim, [], cfg, weights, normals)
+    assert patch_is_disc(topo, new).all()
+    assert locked.any() and len(new_prim) == int(new.max()) + 1
+    # a second pass keeps the locked pieces as they are
+    again, _, locked2 = seg_mod._enforce(topo, new, new_prim, [], cfg, weights, normals, locked)
+    assert np.array_equal(locked, locked2)
+    for q in np.unique(new[locked]):
+        faces = np.flatnonzero(new == q)
+        assert len(np.unique(again[faces])) == 1 and (again == again[faces[0]]).sum() == len(faces)
+
+
+def test_peel_round_is_validated():
+    with pytest.raises(ValueError, match="peel_round"):
+        BRepConfig(peel_round=-1)
