@@ -22,6 +22,7 @@ Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -44,6 +45,8 @@ from paramcad.brep.fit import Geometry, fit_geometry
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
 from paramcad.brep.segment import Segmentation, refine_segmentation, segment
 from paramcad.errors import GeometryError
+
+log = logging.getLogger("paramcad.brep")
 
 __all__ = [
     "BRepConfig",
@@ -115,6 +118,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     t = time.perf_counter()
     seg = segment(topo, config)
     sec["segment"] += time.perf_counter() - t
+    log.info("segmented %d faces into %d patches in %.1f s", len(f), seg.n_patches, sec["segment"])
     # refinement stops at max_patches, or, where the first segmentation already has more,
     # at extra_patches more than it had
     cap = config.max_patches
@@ -152,6 +156,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         bounds = geo.bounds
         over = np.flatnonzero(bounds > tol)
         worst = float(bounds[np.isfinite(bounds)].max(initial=0.0))
+        log.info("round %d: %d patches, %d fitted over %.3g mm, worst bound %.3f mm (%.0f s so far)",
+                 rounds, seg.n_patches, len(over), tol, worst, time.perf_counter() - t_start)
         # a split round that did not lower the worst bound by 5 % is not repeated
         # (noise, not shape, is what is left)
         if len(over) and worst < 0.95 * worst_prev:
@@ -174,6 +180,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples)
         sec["check"] += time.perf_counter() - t
         m2b, b2m = (d_m2b, per_m2b), (d_b2m, per_b2m)
+        log.info("round %d: solid %s, Hausdorff %.3f mm", rounds, "valid" if not bad_faces else
+                 f"with {len(bad_faces)} invalid faces", float(max(d_m2b.max(), d_b2m.max())))
         # the best solid so far (valid first, then the smaller Hausdorff distance): a split
         # round can make one new patch worse than all before (knob: 0.056 -> 0.144 mm)
         key = (not bad_faces, -float(max(d_m2b.max(), d_b2m.max())))
