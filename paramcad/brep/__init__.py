@@ -15,7 +15,9 @@ Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
                 the shell is closed by construction (no sewing);
 4. ``check``    BRepCheck, closedness, volume and area, two-sided distances;
                 patches over the tolerance are split (or turned from analytic
-                into free-form) and refitted, at most ``max_rounds`` times;
+                into free-form) and refitted, at most ``max_rounds`` times,
+                and only while each round lowers the worst patch bound, and
+                each check the Hausdorff distance, by 5 %;
                 the best solid of the rounds is returned (valid first, then
                 the smaller Hausdorff distance).
 """
@@ -132,6 +134,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     n_exact = 0
     levels: dict[int, int] = {}  # border -> escalation level, for this segmentation
     worst_prev = np.inf  # largest patch bound before the last split round
+    h_prev, n_miss_prev = np.inf, 1 << 62  # Hausdorff distance and faces over it before the last face split
     best: tuple[Any, ...] | None = None
     surface_cache: dict[bytes, Any] = {}  # border curves and patch surfaces by their inputs, across rounds
 
@@ -180,19 +183,30 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples)
         sec["check"] += time.perf_counter() - t
         m2b, b2m = (d_m2b, per_m2b), (d_b2m, per_b2m)
-        log.info("round %d: solid %s, Hausdorff %.3f mm", rounds, "valid" if not bad_faces else
-                 f"with {len(bad_faces)} invalid faces", float(max(d_m2b.max(), d_b2m.max())))
+        log.info("round %d: solid %s, Hausdorff %.3f mm, %d faces over %.3g mm", rounds,
+                 "valid" if not bad_faces else f"with {len(bad_faces)} invalid faces",
+                 float(max(d_m2b.max(), d_b2m.max())), int((np.maximum(per_m2b, per_b2m) > tol).sum()), tol)
         # the best solid so far (valid first, then the smaller Hausdorff distance): a split
         # round can make one new patch worse than all before (knob: 0.056 -> 0.144 mm)
         key = (not bad_faces, -float(max(d_m2b.max(), d_b2m.max())))
         if best is None or key > best[0]:
             best = (key, seg, geo, built, m2b, b2m, n_exact, per_edge)
-        # faces over the tolerance whose own bound was fine: split / make free-form
+        # faces over the tolerance whose own bound was fine: split / make free-form, unless
+        # the last such split lowered neither the Hausdorff distance by 5 % nor the count of
+        # faces over the tolerance: on a 2,048-point bracket the distance stayed at 1.41 mm
+        # for 5 rounds (228 s), noise that splits do not remove
+        h = float(max(d_m2b.max(), d_b2m.max()))
         over = np.flatnonzero((np.maximum(per_m2b, per_b2m) > tol) & (bounds <= tol))
-        if len(over):
+        n_miss = int((np.maximum(per_m2b, per_b2m) > tol).sum())
+        stalled = h >= 0.95 * h_prev and n_miss >= n_miss_prev
+        if len(over) and stalled:
+            log.info("round %d: the last split left the Hausdorff distance at %.3f mm and %d faces over: "
+                     "no more splits", rounds, h, n_miss)
+        if len(over) and not stalled:
             new = refined(over)
             if new is not None:
                 seg, levels = new, {}
+                h_prev, n_miss_prev = h, n_miss
                 continue
         # edges off the mesh: same patches, tighter curves (then the chain itself)
         edges = [int(b) for b in np.flatnonzero(per_edge > tol) if levels.get(int(b), 0) < 2]
