@@ -127,3 +127,31 @@ def test_enforce_peels_a_patch_that_stays_an_annulus():
 def test_peel_round_is_validated():
     with pytest.raises(ValueError, match="peel_round"):
         BRepConfig(peel_round=-1)
+
+
+def test_repair_split_is_locked_and_stays_split():
+    """refine_segmentation(lock=True) (the repair of invalid faces) locks the halves of a
+    split patch; a later refinement of other patches does not merge them back."""
+    from paramcad.brep.segment import refine_segmentation, segment
+
+    m = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
+    topo = mesh_topology(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
+    cfg = BRepConfig(min_patches=20, max_patches=200)
+    seg = segment(topo, cfg)
+    n_f = np.bincount(seg.labels, minlength=seg.n_patches)
+    q = int(np.argmax(n_f))
+    faces = np.flatnonzero(seg.labels == q)
+    rep = refine_segmentation(topo, seg, cfg, split=[q], limit=False, lock=True)
+    assert rep.n_patches == seg.n_patches + 1
+    assert rep.locked is not None and rep.locked[faces].all() and rep.locked.sum() == len(faces)
+    halves = np.unique(rep.labels[faces])
+    assert len(halves) == 2 and np.isin(rep.labels, halves).sum() == len(faces)
+    # without lock nothing is locked
+    plain = refine_segmentation(topo, seg, cfg, split=[q], limit=False)
+    assert plain.locked is not None and not plain.locked.any()
+    # refining another patch keeps the locked halves as they are
+    other = int(np.argmax(np.where(np.isin(np.arange(rep.n_patches), halves), -1, np.bincount(rep.labels))))
+    again = refine_segmentation(topo, rep, cfg, split=[other], limit=False)
+    assert np.array_equal(again.locked, rep.locked)
+    assert len(np.unique(again.labels[faces])) == 2 and np.isin(again.labels, np.unique(again.labels[faces])).sum() == len(faces)
+    assert patch_is_disc(topo, again.labels).all()

@@ -145,7 +145,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         if rounds >= config.max_rounds or (seg.n_patches >= cap and not repair):
             return None
         t0 = time.perf_counter()
-        new = _refine(topo, seg, patches, config, split_analytic, limit=not repair, cap=cap)
+        new = _refine(topo, seg, patches, config, split_analytic, limit=not repair, cap=cap, lock=repair)
         sec["segment"] += time.perf_counter() - t0
         if new is seg or (new.n_patches > cap and not repair):
             return None
@@ -173,6 +173,9 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         bad_faces = _invalid_faces(built)
         sec["assemble"] += time.perf_counter() - t
         if bad_faces:
+            n_f = np.bincount(seg.labels, minlength=seg.n_patches)
+            log.info("round %d: %d invalid faces: %s", rounds, len(bad_faces), ", ".join(
+                f"patch {p} ({seg.kind(p)}, {n_f[p]} triangles, {len(seg.loops[p])} borders)" for p in bad_faces[:8]))
             new = refined(np.array(bad_faces), split_analytic=True, repair=True)
             if new is not None:
                 seg, levels = new, {}
@@ -192,13 +195,13 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         if best is None or key > best[0]:
             best = (key, seg, geo, built, m2b, b2m, n_exact, per_edge)
         # faces over the tolerance whose own bound was fine: split / make free-form, unless
-        # the last such split lowered neither the Hausdorff distance by 5 % nor the count of
-        # faces over the tolerance: on a 2,048-point bracket the distance stayed at 1.41 mm
-        # for 5 rounds (228 s), noise that splits do not remove
+        # the last such split lowered neither the Hausdorff distance nor the count of faces
+        # over the tolerance by 5 %: on a 2,048-point bracket the distance stayed at 1.31 mm
+        # and ~1,100 faces over for 3 rounds of ~60 s, noise that splits do not remove
         h = float(max(d_m2b.max(), d_b2m.max()))
         over = np.flatnonzero((np.maximum(per_m2b, per_b2m) > tol) & (bounds <= tol))
         n_miss = int((np.maximum(per_m2b, per_b2m) > tol).sum())
-        stalled = h >= 0.95 * h_prev and n_miss >= n_miss_prev
+        stalled = h >= 0.95 * h_prev and n_miss >= 0.95 * n_miss_prev
         if len(over) and stalled:
             log.info("round %d: the last split left the Hausdorff distance at %.3f mm and %d faces over: "
                      "no more splits", rounds, h, n_miss)
@@ -268,16 +271,17 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
 
 def _refine(
     topo: Any, seg: Segmentation, patches: np.ndarray, config: BRepConfig, split_analytic: bool = False,
-    limit: bool = True, cap: int | None = None,
+    limit: bool = True, cap: int | None = None, lock: bool = False,
 ) -> Segmentation:
     """Split the free-form patches among ``patches`` and turn analytic ones free-form
     (or split them too, with ``split_analytic``); with ``limit`` at most up to ``cap``
-    patches. Returns ``seg`` itself when the refined patches cannot all be made discs."""
+    patches; ``lock``: the split patches' faces are locked against merges (the repair).
+    Returns ``seg`` itself when the refined patches cannot all be made discs."""
     analytic = np.array([p for p in patches if seg.patch_primitive[p] >= 0], dtype=np.int64)
     free = np.array([p for p in patches if seg.patch_primitive[p] < 0], dtype=np.int64)
     try:
         if split_analytic:
-            return refine_segmentation(topo, seg, config, split=patches, limit=limit, cap=cap)
-        return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit, cap=cap)
+            return refine_segmentation(topo, seg, config, split=patches, limit=limit, cap=cap, lock=lock)
+        return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit, cap=cap, lock=lock)
     except GeometryError:
         return seg

@@ -902,18 +902,23 @@ def refine_segmentation(
     demote: np.ndarray | list[int] = (),
     limit: bool = True,
     cap: int | None = None,
+    lock: bool = False,
 ) -> Segmentation:
     """Split patches in two and/or turn analytic patches into free-form ones, then re-check.
 
     Patches with fewer than ``2 * min_patch_faces`` faces are not split.
     With ``limit`` the patch count stays at or below ``cap`` (default ``max_patches``;
     the largest of the requested patches are split first); without it every requested
-    patch is split (the repair of invalid faces).
+    patch is split (the repair of invalid faces). With ``lock`` the faces of the split
+    patches are locked (:class:`Segmentation`), so that the disc loop cannot merge the
+    halves back: on a 2,048-point bracket a thin strip of 30 triangles with 13 borders,
+    whose wire crosses itself, came back whole after every repair split for 6 rounds.
     """
     weights = _edge_weights(topo, config)
     labels = seg.labels.copy()
     prim = seg.patch_primitive.copy()
     primitives = list(seg.primitives)
+    locked = np.zeros(len(labels), dtype=bool) if seg.locked is None else seg.locked.copy()
     demote = np.asarray(list(demote), dtype=np.int64)
     if len(demote):
         prim[demote] = -1
@@ -925,9 +930,11 @@ def refine_segmentation(
         if limit and len(split) > room:
             area = np.bincount(labels, weights=topo.areas, minlength=len(prim))
             split = split[np.argsort(-area[split])][: max(room, 0)]
+        if lock:
+            locked[np.isin(labels, split)] = True
         labels, prim = _split_patches(topo, labels, prim, split, config, weights)
-    labels = _smooth_borders(topo, labels, prim, locked=seg.locked)
+    labels = _smooth_borders(topo, labels, prim, locked=locked)
     labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights,
-                                    scale_normals(topo, config.normal_scale), seg.locked)
+                                    scale_normals(topo, config.normal_scale), locked)
     corners, borders, loops = extract_borders(topo, labels)
     return Segmentation(labels, prim, tuple(primitives), corners, borders, loops, locked)
