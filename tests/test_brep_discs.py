@@ -124,9 +124,10 @@ def test_enforce_peels_a_patch_that_stays_an_annulus():
         assert len(np.unique(again[faces])) == 1 and (again == again[faces[0]]).sum() == len(faces)
 
 
-def test_peel_round_is_validated():
-    with pytest.raises(ValueError, match="peel_round"):
-        BRepConfig(peel_round=-1)
+@pytest.mark.parametrize("name", ["peel_round", "repair_rounds"])
+def test_round_settings_are_validated(name):
+    with pytest.raises(ValueError, match=name):
+        BRepConfig(**{name: -1})
 
 
 def test_repair_split_is_locked_and_stays_split():

@@ -15,7 +15,8 @@ Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
                 the shell is closed by construction (no sewing);
 4. ``check``    BRepCheck, closedness, volume and area, two-sided distances;
                 patches over the tolerance are split (or turned from analytic
-                into free-form) and refitted, at most ``max_rounds`` times,
+                into free-form) and refitted, at most ``max_rounds`` times
+                (and at most ``repair_rounds`` more to split invalid faces),
                 and only while each round lowers the worst patch bound, and
                 each check the Hausdorff distance, by 5 %;
                 the best solid of the rounds is returned (valid first, then
@@ -127,7 +128,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     if seg.n_patches > cap:
         cap = int(seg.n_patches * (1.0 + config.extra_patches))
     tol = config.tolerance
-    rounds = 0
+    rounds = repairs = 0  # all rounds, and those that repaired invalid faces
     geo: Geometry | None = None
     built: BuiltSolid | None = None
     m2b = b2m = None
@@ -141,8 +142,10 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     def refined(patches: np.ndarray, split_analytic: bool = False, repair: bool = False) -> Segmentation | None:
         """A refined segmentation, or None when no round is left or the count would pass the maximum
         (``repair``: splits of invalid faces, which the maximum does not block: a valid solid comes first)."""
-        nonlocal rounds
-        if rounds >= config.max_rounds or (seg.n_patches >= cap and not repair):
+        nonlocal rounds, repairs
+        if repair and repairs >= config.repair_rounds:
+            return None
+        if not repair and (rounds - repairs >= config.max_rounds or seg.n_patches >= cap):
             return None
         t0 = time.perf_counter()
         new = _refine(topo, seg, patches, config, split_analytic, limit=not repair, cap=cap, lock=repair)
@@ -150,6 +153,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         if new is seg or (new.n_patches > cap and not repair):
             return None
         rounds += 1
+        repairs += int(repair)
         return new
 
     while True:
@@ -213,7 +217,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                 continue
         # edges off the mesh: same patches, tighter curves (then the chain itself)
         edges = [int(b) for b in np.flatnonzero(per_edge > tol) if levels.get(int(b), 0) < 2]
-        if edges and rounds < config.max_rounds:
+        if edges and rounds - repairs < config.max_rounds:
             rounds += 1
             for b in edges:
                 levels[b] = levels.get(b, 0) + 1

@@ -68,6 +68,9 @@ class BRepConfig:
     accept_fraction : a fit is accepted when its bound is <= accept_fraction * tolerance.
     curve_pole_spacing : border curves get about one pole per this length.
     max_rounds : split-and-refit rounds for patches that miss the tolerance.
+    repair_rounds : further rounds that split faces BRepCheck rejects (a valid solid
+        comes first: on a 2,048-point device shell the rounds for the tolerance used
+        up ``max_rounds`` while the repairs had taken 12 invalid faces down to 2).
     check_samples : about this many points are sampled on the B-Rep faces for
         the B-Rep -> mesh distance.
     seed : RANSAC seed (the result is deterministic for a given seed).
@@ -103,6 +106,7 @@ class BRepConfig:
     accept_fraction: float = 0.8
     curve_pole_spacing: float = 3.0
     max_rounds: int = 4
+    repair_rounds: int = 4
     check_samples: int = 40_000
     seed: int = 0
 
@@ -131,7 +135,7 @@ class BRepConfig:
         if not (0 < self.primitive_angle_deg < 90 and 0 < self.max_patch_normal_deg < 90):
             raise ValueError("BRepConfig: angles must lie in (0, 90) degrees")
         for name in ("max_rounds", "lloyd_iterations", "min_patch_faces", "check_samples", "spread_rounds",
-                     "peel_round"):
+                     "peel_round", "repair_rounds"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"BRepConfig.{name} must be >= 0")
 
