@@ -38,7 +38,9 @@ Steps (:func:`segment`):
    vertex), free-form patches whose (scale-averaged) normals leave the cone of
    ``max_patch_normal_deg`` around their mean (not a height field over their
    mean plane) and cylinder patches that wrap all around the axis are split
-   in two by geodesic 2-means, until none is left.
+   in two by geodesic 2-means, until none is left. A patch that stays no disc
+   (splits and merges cycle around a mesh's tiny handles) is cut into disc
+   pieces by :func:`paramcad.brep.discs.peel_discs` and locked against merges.
 5. Borders (:func:`extract_borders`): corners are the vertices where three or
    more patches meet; a border is a chain of mesh edges between two corners
    with one patch on each side.
@@ -89,8 +91,9 @@ class Segmentation:
         from outside); ``forward`` says whether the loop runs along the border's
         vertex order.
     locked : (F,) bool or None, faces of the disc pieces cut by
-        :func:`paramcad.brep.discs.peel_discs`; their patches are neither merged
-        into a neighbour nor merged into (that would undo the cut).
+        :func:`paramcad.brep.discs.peel_discs` and of the patches split to repair
+        invalid faces; their patches are neither merged into a neighbour nor
+        merged into (that would undo the cut).
     """
 
     labels: np.ndarray = field(repr=False)
