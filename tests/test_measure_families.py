@@ -38,10 +38,11 @@ CURVATURE_BOUND = {"mounting_bracket": 0.2}
 # what 2,048 points resolve: the cloud reads the can wall there (1.79 for 4.85)
 LOCAL_BOUND = {"motor_can": 0.7}
 LOCAL_DEFAULT = 0.19
-# radome seed 1: all three eigenvalues of the cloud's covariance lie within
-# degenerate_axis_tol (gaps 0.19, 0.04) but not the B-Rep's (0.23, 0.00), so
-# the frame rules differ (docs/parameters.md, "The frame"): length 198 vs 176,
-# symmetry 0.14 vs 0.97. A definition issue, held by its own test below.
+# radome seed 1: all three eigenvalues of the cloud's covariance (rho_k^2-weighted,
+# as measure_points reads it) lie within degenerate_axis_tol (gaps 0.19, 0.01) but
+# not the B-Rep's (0.23, 0.00), so the frame rules differ (docs/parameters.md, "The
+# frame"): length 198 vs 176, symmetry 0.15 vs 0.97. A definition issue, held by
+# its own test below.
 FRAME_FLIPS = {("radome", 1)}
 
 
@@ -111,8 +112,15 @@ def test_known_frame_flip_is_the_degenerate_axis_rule():
     ev = principal_frame(_gprops(check_solid(part.solid))[2])[0]
     assert (ev[0] - ev[1]) / ev[0] > C.degenerate_axis_tol > (ev[1] - ev[2]) / ev[0]
     pts = sample_solid(part.solid, 2048, 1)[0]
-    d = pts - pts.mean(axis=0)
-    w = np.linalg.eigvalsh(d.T @ d)[::-1]
+    # the cloud's second moment as measure_points weights it: each point by rho_k^2,
+    # rho_k its distance to the cloud_k_moment-th neighbour (the unweighted moment's
+    # first gap is 0.214 here, over the tolerance: the rule reads the weighted one)
+    from scipy.spatial import cKDTree
+
+    rho = cKDTree(pts).query(pts, k=C.cloud_k_moment + 1)[0][:, C.cloud_k_moment]
+    wts = rho**2 / np.sum(rho**2)
+    d = pts - wts @ pts
+    w = np.linalg.eigvalsh((d * wts[:, None]).T @ d)[::-1]
     assert (w[0] - w[1]) / w[0] < C.degenerate_axis_tol and (w[1] - w[2]) / w[0] < C.degenerate_axis_tol
 
 
