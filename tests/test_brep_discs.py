@@ -156,3 +156,81 @@ def test_repair_split_is_locked_and_stays_split():
     assert np.array_equal(again.locked, rep.locked)
     assert len(np.unique(again.labels[faces])) == 2 and np.isin(again.labels, np.unique(again.labels[faces])).sum() == len(faces)
     assert patch_is_disc(topo, again.labels).all()
+
+
+def _sphere_segmentation():
+    from paramcad.brep.segment import segment
+
+    m = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
+    topo = mesh_topology(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
+    cfg = BRepConfig(min_patches=20, max_patches=200)
+    return topo, cfg, segment(topo, cfg)
+
+
+def _border_face(topo, labels):
+    """A face with two neighbours in its own patch and one in another: (face, own, other)."""
+    nb = labels[topo.twin_face]
+    same = (nb == labels[:, None]).sum(axis=1)
+    f = int(np.flatnonzero(same == 2)[0])
+    other = int(nb[f][nb[f] != labels[f]][0])
+    return f, int(labels[f]), other
+
+
+def test_dissolve_gives_a_tiny_patch_to_the_right_neighbour():
+    """_dissolve (the repair of invalid faces too small to split): a one-face patch on a
+    border goes to the neighbour it shares more edges with, free-form neighbours first;
+    it takes that neighbour's lock, and an analytic neighbour of another primitive
+    turns free-form."""
+    from paramcad.brep.segment import _dissolve
+
+    topo, _, seg = _sphere_segmentation()
+    f, own, other = _border_face(topo, seg.labels)
+    labels = seg.labels.copy()
+    labels[f] = seg.n_patches  # a planted patch of one face
+    prim = np.full(seg.n_patches + 1, -1, dtype=np.int64)
+    locked = np.zeros(len(labels), dtype=bool)
+    locked[seg.labels == own] = True
+    locked[f] = False
+    new, new_prim = _dissolve(topo, labels, prim, np.array([seg.n_patches]), locked)
+    # back where it came from: the partition is the segmentation's again
+    assert len(new_prim) == seg.n_patches
+    assert len(np.unique(np.column_stack([new, seg.labels]), axis=0)) == seg.n_patches
+    assert locked[f] and patch_is_disc(topo, new).all()
+    # the own patch analytic, the other free-form: it goes to the free-form one
+    prim2 = prim.copy()
+    prim2[own] = 0
+    new2, prim_new2 = _dissolve(topo, labels, prim2, np.array([seg.n_patches]), np.zeros(len(labels), dtype=bool))
+    assert new2[f] == new2[np.flatnonzero(seg.labels == other)[0]]
+    assert prim_new2[new2[np.flatnonzero(seg.labels == own)[0]]] == 0
+    # both analytic, of other primitives: more shared edges wins, and the merged patch is free-form
+    prim3 = prim.copy()
+    prim3[own], prim3[other] = 0, 1
+    new3, prim_new3 = _dissolve(topo, labels, prim3, np.array([seg.n_patches]), np.zeros(len(labels), dtype=bool))
+    g = np.flatnonzero(seg.labels == own)[0]
+    assert new3[f] == new3[g] and prim_new3[new3[g]] == -1
+
+
+def test_repair_merges_a_patch_too_small_to_split():
+    """refine_segmentation(lock=True, dissolve=True) on a planted 6-face patch (under the
+    2 * min_patch_faces a split needs): the patch is gone, its faces joined a neighbour,
+    every patch is a disc; without dissolve the 6 faces stay a patch of their own."""
+    from paramcad.brep.segment import Segmentation, extract_borders, refine_segmentation
+
+    topo, cfg, seg = _sphere_segmentation()
+    f, own, _ = _border_face(topo, seg.labels)
+    labels = seg.labels.copy()
+    tri = [f]  # 6 faces of the own patch grown from f: over min_patch_faces (4), under 8
+    while len(tri) < 6:
+        tri.append(next(int(g) for x in tri for g in topo.twin_face[x] if seg.labels[g] == own and g not in tri))
+    labels[tri] = seg.n_patches
+    prim = np.full(seg.n_patches + 1, -1, dtype=np.int64)
+    assert patch_is_disc(topo, labels)[seg.n_patches]
+    planted = Segmentation(labels, prim, (), *extract_borders(topo, labels))
+    q = planted.n_patches - 1
+    kept = refine_segmentation(topo, planted, cfg, split=[q], limit=False, lock=True)
+    assert kept.n_patches == planted.n_patches  # (border smoothing may move a face or two of it)
+    merged = refine_segmentation(topo, planted, cfg, split=[q], limit=False, lock=True, dissolve=True)
+    assert merged.n_patches == planted.n_patches - 1
+    host = merged.labels[tri[0]]
+    assert (merged.labels[tri] == host).all() and (merged.labels == host).sum() > len(tri)
+    assert patch_is_disc(topo, merged.labels).all()

@@ -16,7 +16,8 @@ Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
 4. ``check``    BRepCheck, closedness, volume and area, two-sided distances;
                 patches over the tolerance are split (or turned from analytic
                 into free-form) and refitted, at most ``max_rounds`` times
-                (and at most ``repair_rounds`` more to split invalid faces),
+                (and at most ``repair_rounds`` more to split invalid faces, or
+                merge those too small to split into a neighbour),
                 and only while each round lowers the worst patch bound, and
                 each check the Hausdorff distance, by 5 %;
                 the best solid of the rounds is returned (valid first, then
@@ -279,13 +280,15 @@ def _refine(
 ) -> Segmentation:
     """Split the free-form patches among ``patches`` and turn analytic ones free-form
     (or split them too, with ``split_analytic``); with ``limit`` at most up to ``cap``
-    patches; ``lock``: the split patches' faces are locked against merges (the repair).
+    patches; ``lock``: the split patches' faces are locked against merges, and patches
+    too small to split are merged whole into a neighbour (the repair).
     Returns ``seg`` itself when the refined patches cannot all be made discs."""
     analytic = np.array([p for p in patches if seg.patch_primitive[p] >= 0], dtype=np.int64)
     free = np.array([p for p in patches if seg.patch_primitive[p] < 0], dtype=np.int64)
     try:
         if split_analytic:
-            return refine_segmentation(topo, seg, config, split=patches, limit=limit, cap=cap, lock=lock)
+            return refine_segmentation(topo, seg, config, split=patches, limit=limit, cap=cap, lock=lock,
+                                       dissolve=lock)
         return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit, cap=cap, lock=lock)
     except GeometryError:
         return seg

@@ -403,6 +403,40 @@ def _split_patches(
     return new, prim_new[old]
 
 
+def _dissolve(
+    topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, which: np.ndarray, locked: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Merge each patch in ``which`` whole into a neighbour (the repair of invalid faces
+    too small to split in two).
+
+    The neighbour is the first, free-form ones before analytic ones and then by
+    shared edges, whose union with the patch is a disc; an analytic neighbour of
+    another primitive becomes free-form. The moved faces take the neighbour's
+    lock (``locked`` is updated in place); a patch with no such neighbour stays.
+    Measured on 2,048-point hub caps and motor cans: after 4 repair rounds of
+    splits 2 faces of 4-6 triangles each stayed invalid.
+    """
+    labels = labels.copy()
+    prim = prim.copy()
+    gone = set(int(q) for q in which)
+    for q in sorted(gone):
+        faces = np.flatnonzero(labels == q)
+        nb = labels[topo.twin_face[faces]].reshape(-1)
+        cand, cnt = np.unique(nb[nb != q], return_counts=True)
+        keep = np.array([int(r) not in gone for r in cand], dtype=bool)
+        cand, cnt = cand[keep], cnt[keep]
+        for r in cand[np.lexsort((-cnt, prim[cand] >= 0))]:
+            trial = labels.copy()
+            trial[faces] = r
+            if patch_is_disc(topo, trial)[r]:
+                locked[faces] = bool(locked[labels == r].any())
+                labels = trial
+                if prim[r] >= 0 and prim[r] != prim[q]:
+                    prim[r] = -1
+                break
+    return _relabel_with(labels, prim)
+
+
 def _smooth_borders(
     topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, iterations: int = 3,
     locked: np.ndarray | None = None,
@@ -742,10 +776,12 @@ def refine_segmentation(
     limit: bool = True,
     cap: int | None = None,
     lock: bool = False,
+    dissolve: bool = False,
 ) -> Segmentation:
     """Split patches in two and/or turn analytic patches into free-form ones, then re-check.
 
-    Patches with fewer than ``2 * min_patch_faces`` faces are not split.
+    Patches with fewer than ``2 * min_patch_faces`` faces are not split; with
+    ``dissolve`` they are merged whole into a neighbour instead (:func:`_dissolve`).
     With ``limit`` the patch count stays at or below ``cap`` (default ``max_patches``;
     the largest of the requested patches are split first); without it every requested
     patch is split (the repair of invalid faces). With ``lock`` the faces of the split
@@ -764,6 +800,7 @@ def refine_segmentation(
     split = np.asarray(list(split), dtype=np.int64)
     if len(split):
         n_f = np.bincount(labels, minlength=len(prim))
+        small = split[n_f[split] < 2 * config.min_patch_faces]
         split = split[n_f[split] >= 2 * config.min_patch_faces]
         room = ((config.max_patches if cap is None else cap) - len(prim)) // 2  # leave room for the disc fixes
         if limit and len(split) > room:
@@ -771,6 +808,10 @@ def refine_segmentation(
             split = split[np.argsort(-area[split])][: max(room, 0)]
         if lock:
             locked[np.isin(labels, split)] = True
+        if dissolve and len(small):  # before the split: labels of the small patches still hold
+            split_faces = np.isin(labels, split)
+            labels, prim = _dissolve(topo, labels, prim, small, locked)
+            split = np.unique(labels[split_faces])
         labels, prim = _split_patches(topo, labels, prim, split, config, weights)
     labels = _smooth_borders(topo, labels, prim, locked=locked)
     labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights,
