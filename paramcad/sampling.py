@@ -51,6 +51,10 @@ DEFAULT_ANGULAR: float = 0.2
 # Vertices of neighbouring B-Rep faces on a shared edge are computed twice by
 # OCCT; they agree to ~1e-12 mm. Welding merges vertices closer than this (mm).
 _WELD_TOL: float = 1e-6
+#: A face BRepMesh leaves without triangles at the asked deflection is meshed again
+#: at these multiples of it (a fitted 2,048-point motor can: one B-spline face of
+#: 15 mm^2 got none at 0.02 and 0.1 mm and 40 triangles at 0.5 mm).
+RETRY_DEFLECTION_FACTORS: tuple[float, ...] = (4.0, 16.0, 64.0)
 
 
 def as_topods(shape: Any) -> Any:
@@ -83,6 +87,8 @@ class FaceMesh:
         right-hand normal points out of the material.
     reversed : True if the face is REVERSED in the solid (outward normal is
         -dS/du x dS/dv).
+    deflection : the linear deflection, mm, the face was meshed at: more than
+        asked where OCCT gave no triangles at that (``RETRY_DEFLECTION_FACTORS``).
     """
 
     face: Any
@@ -90,6 +96,7 @@ class FaceMesh:
     uv: np.ndarray
     triangles: np.ndarray
     reversed: bool
+    deflection: float = float("nan")
 
 
 def tessellate_faces(
@@ -99,7 +106,10 @@ def tessellate_faces(
 
     deflection : linear deflection, mm (absolute); angular : rad.
     The triangulation is stored on the shape by OCCT (a finer existing one is
-    kept). Faces that OCCT cannot mesh raise GeometryError.
+    kept). A face OCCT leaves without triangles is meshed again at
+    ``RETRY_DEFLECTION_FACTORS`` times the deflection (its ``FaceMesh.deflection``
+    says which; its edges may then not match the neighbours' nodes); a face
+    that still has none raises GeometryError naming it.
     """
     from OCP.BRep import BRep_Tool
     from OCP.BRepMesh import BRepMesh_IncrementalMesh
@@ -121,8 +131,17 @@ def tessellate_faces(
         exp.Next()
         loc = TopLoc_Location()
         tri = BRep_Tool.Triangulation_s(face, loc)
+        used = float(deflection)
+        for k in RETRY_DEFLECTION_FACTORS:
+            if tri is not None and tri.NbTriangles() > 0:
+                break
+            used = float(deflection) * k
+            BRepMesh_IncrementalMesh(face, used, False, float(angular), False)
+            tri = BRep_Tool.Triangulation_s(face, loc)
         if tri is None or tri.NbTriangles() == 0:
-            raise GeometryError("shape has a face that OCCT could not triangulate")
+            kind = BRep_Tool.Surface_s(face).DynamicType().Name()
+            raise GeometryError(f"face {len(out)} of the shape ({kind}) could not be triangulated by OCCT "
+                                f"at deflections up to {used:g} mm")
         trsf = loc.Transformation()
         nn = tri.NbNodes()
         nodes = np.array(
@@ -143,7 +162,7 @@ def tessellate_faces(
         rev = face.Orientation() == TopAbs_REVERSED
         if rev:
             tris = tris[:, [0, 2, 1]]
-        out.append(FaceMesh(face=face, nodes=nodes, uv=uv, triangles=tris, reversed=rev))
+        out.append(FaceMesh(face=face, nodes=nodes, uv=uv, triangles=tris, reversed=rev, deflection=used))
     if not out:
         raise GeometryError("shape has no faces to tessellate")
     return out

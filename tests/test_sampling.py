@@ -146,3 +146,45 @@ def test_bad_inputs(cylinder):
         tessellate(None)
     with pytest.raises(GeometryError):
         tessellate("not a shape")
+
+
+def _read_brep(path):
+    from OCP.BRep import BRep_Builder
+    from OCP.BRepTools import BRepTools
+    from OCP.TopoDS import TopoDS_Shape
+
+    shape = TopoDS_Shape()
+    assert BRepTools.Read_s(shape, str(path), BRep_Builder())
+    return shape
+
+
+def test_a_face_brepmesh_leaves_empty_is_meshed_coarser(monkeypatch):
+    """A B-spline face of a fitted 2,048-point motor can (15 mm^2, 8 edges; stored as
+    a .brep) that BRepMesh leaves without triangles at 0.02, 0.08 and 0.32 mm: it is
+    meshed at 64 x 0.02 = 1.28 mm, the deflection is reported, and its nodes lie on
+    the surface. Without the retries it raises, naming the face and its surface type."""
+    from pathlib import Path
+
+    from OCP.BRep import BRep_Tool
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+    from OCP.gp import gp_Pnt
+    from OCP.TopAbs import TopAbs_EDGE
+
+    import paramcad.sampling as S
+
+    path = Path(__file__).parent / "fixtures" / "untriangulable_bspline_face.brep"
+    (fm,) = tessellate_faces(_read_brep(path), 0.02)
+    assert fm.deflection == pytest.approx(0.02 * S.RETRY_DEFLECTION_FACTORS[-1])
+    assert len(fm.triangles) > 0 and np.isfinite(fm.nodes).all()
+    surf = BRep_Tool.Surface_s(fm.face)
+    d = [GeomAPI_ProjectPointOnSurf(gp_Pnt(*map(float, p)), surf).LowerDistance() for p in fm.nodes[::5]]
+    # nodes on the edges lie on their 3D curves: within the edges' tolerance of the surface
+    assert max(d) <= BRep_Tool.MaxTolerance_s(fm.face, TopAbs_EDGE) + 1e-9
+    assert np.median(d) < 1e-6
+    monkeypatch.setattr(S, "RETRY_DEFLECTION_FACTORS", ())
+    with pytest.raises(GeometryError, match=r"face 0 .*BSplineSurface.*0\.02 mm"):
+        tessellate_faces(_read_brep(path), 0.02)
+
+
+def test_faces_report_the_asked_deflection(cylinder):
+    assert {fm.deflection for fm in tessellate_faces(cylinder, 0.3, 0.5)} == {0.3}
