@@ -178,42 +178,54 @@ def _border_face(topo, labels):
 
 def test_dissolve_gives_a_tiny_patch_to_the_right_neighbour():
     """_dissolve (the repair of invalid faces too small to split): a one-face patch on a
-    border goes to the neighbour it shares more edges with, free-form neighbours first;
-    it takes that neighbour's lock, and an analytic neighbour of another primitive
-    turns free-form."""
+    border goes to the neighbour it shares more edges with, free-form neighbours first and
+    unlocked before locked ones; the merged patch is locked, and an analytic neighbour
+    of another primitive turns free-form."""
     from paramcad.brep.segment import _dissolve
 
     topo, _, seg = _sphere_segmentation()
     f, own, other = _border_face(topo, seg.labels)
     labels = seg.labels.copy()
     labels[f] = seg.n_patches  # a planted patch of one face
+    planted = np.array([seg.n_patches])
     prim = np.full(seg.n_patches + 1, -1, dtype=np.int64)
-    locked = np.zeros(len(labels), dtype=bool)
-    locked[seg.labels == own] = True
-    locked[f] = False
-    new, new_prim = _dissolve(topo, labels, prim, np.array([seg.n_patches]), locked)
-    # back where it came from: the partition is the segmentation's again
+    nothing = np.zeros(len(labels), dtype=bool)
+    first_of = lambda lab, p: lab[np.flatnonzero(seg.labels == p)[0]]  # noqa: E731
+    new, new_prim = _dissolve(topo, labels, prim, planted, nothing.copy())
+    # back where it came from (2 shared edges against 1): the partition is the segmentation's again
     assert len(new_prim) == seg.n_patches
     assert len(np.unique(np.column_stack([new, seg.labels]), axis=0)) == seg.n_patches
-    assert locked[f] and patch_is_disc(topo, new).all()
+    assert patch_is_disc(topo, new).all()
+    # the own patch locked: the unlocked other one takes it
+    locked = nothing.copy()
+    locked[seg.labels == own] = True
+    locked[f] = False
+    new1, _ = _dissolve(topo, labels, prim, planted, locked)
+    assert new1[f] == first_of(new1, other)
+    # the merged patch is locked, all of it (the disc loop would split it again)
+    assert locked[new1 == new1[f]].all() and locked.sum() == (seg.labels == own).sum() - 1 + (new1 == new1[f]).sum()
+    # both locked: more shared edges wins
+    locked = nothing.copy()
+    locked[np.isin(seg.labels, [own, other])] = True
+    locked[f] = False
+    new1, _ = _dissolve(topo, labels, prim, planted, locked)
+    assert new1[f] == first_of(new1, own) and locked[f]
     # the own patch analytic, the other free-form: it goes to the free-form one
     prim2 = prim.copy()
     prim2[own] = 0
-    new2, prim_new2 = _dissolve(topo, labels, prim2, np.array([seg.n_patches]), np.zeros(len(labels), dtype=bool))
-    assert new2[f] == new2[np.flatnonzero(seg.labels == other)[0]]
-    assert prim_new2[new2[np.flatnonzero(seg.labels == own)[0]]] == 0
+    new2, prim_new2 = _dissolve(topo, labels, prim2, planted, nothing.copy())
+    assert new2[f] == first_of(new2, other) and prim_new2[first_of(new2, own)] == 0
     # both analytic, of other primitives: more shared edges wins, and the merged patch is free-form
     prim3 = prim.copy()
     prim3[own], prim3[other] = 0, 1
-    new3, prim_new3 = _dissolve(topo, labels, prim3, np.array([seg.n_patches]), np.zeros(len(labels), dtype=bool))
-    g = np.flatnonzero(seg.labels == own)[0]
-    assert new3[f] == new3[g] and prim_new3[new3[g]] == -1
+    new3, prim_new3 = _dissolve(topo, labels, prim3, planted, nothing.copy())
+    assert new3[f] == first_of(new3, own) and prim_new3[first_of(new3, own)] == -1
 
 
 def test_repair_merges_a_patch_too_small_to_split():
-    """refine_segmentation(lock=True, dissolve=True) on a planted 6-face patch (under the
+    """refine_segmentation(dissolve=[q]) on a planted 6-face patch q (under the
     2 * min_patch_faces a split needs): the patch is gone, its faces joined a neighbour,
-    every patch is a disc; without dissolve the 6 faces stay a patch of their own."""
+    every patch is a disc; asked to split it instead, the 6 faces stay a patch."""
     from paramcad.brep.segment import Segmentation, extract_borders, refine_segmentation
 
     topo, cfg, seg = _sphere_segmentation()
@@ -229,7 +241,7 @@ def test_repair_merges_a_patch_too_small_to_split():
     q = planted.n_patches - 1
     kept = refine_segmentation(topo, planted, cfg, split=[q], limit=False, lock=True)
     assert kept.n_patches == planted.n_patches  # (border smoothing may move a face or two of it)
-    merged = refine_segmentation(topo, planted, cfg, split=[q], limit=False, lock=True, dissolve=True)
+    merged = refine_segmentation(topo, planted, cfg, dissolve=[q], limit=False, lock=True)
     assert merged.n_patches == planted.n_patches - 1
     host = merged.labels[tri[0]]
     assert (merged.labels[tri] == host).all() and (merged.labels == host).sum() > len(tri)

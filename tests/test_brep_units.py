@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
@@ -470,3 +472,49 @@ def test_mesh_to_brep_cache_gives_the_same_distances(sphere_parts):
     d, per, _ = mesh_to_brep(topo, seg, moved, built.surfaces, 0.05, exact_above=1e9, cache=cache)
     assert len(cache) == seg.n_patches + 1
     assert abs(per[p] - 0.1) < 0.1 and per[p] != plain[1][p]
+
+
+def test_a_face_that_stays_invalid_is_merged_not_split_again(monkeypatch):
+    """fit_brep's repair: an invalid patch is split; when the faces of one of its halves
+    are reported invalid again, that patch is merged whole into a neighbour instead
+    (``dissolve``), and a patch too small to split is merged at once. BRepCheck's verdict
+    is replaced by a planted one (the real invalid faces come from noisy Poisson meshes)."""
+    import paramcad.brep as B
+
+    v, f = _icosphere(3)
+    calls: list[dict] = []
+    real_refine = B._refine
+    state: dict = {}
+
+    def fake_invalid(built):
+        seg = state["seg"]
+        if len(calls) == 0:  # first: the largest patch
+            n_f = np.bincount(seg.labels)
+            state["faces"] = np.flatnonzero(seg.labels == int(np.argmax(n_f)))
+            return [int(np.argmax(n_f))]
+        if len(calls) == 1:  # then: one of its halves
+            return [int(seg.labels[state["faces"][0]])]
+        return []
+
+    def spy_refine(topo, seg, patches, config, split_analytic=False, **kw):
+        calls.append({"patches": np.asarray(patches), "dissolve": kw.get("dissolve"), "seg": seg})
+        new = real_refine(topo, seg, patches, config, split_analytic, **kw)
+        state["seg"] = new
+        return new
+
+    real_build = B.build_solid
+
+    def spy_build(seg, geo):
+        state["seg"] = seg
+        return real_build(seg, geo)
+
+    monkeypatch.setattr(B, "_invalid_faces", fake_invalid)
+    monkeypatch.setattr(B, "_refine", spy_refine)
+    monkeypatch.setattr(B, "build_solid", spy_build)
+    r = fit_brep(v, f, dataclasses.replace(SMALL, max_rounds=0))
+    repairs = [c for c in calls if c["dissolve"] is not None]
+    assert len(repairs) == 2
+    first, second = repairs
+    assert len(first["dissolve"]) == 0  # a large patch, never repaired: split
+    assert list(second["dissolve"]) == list(second["patches"])  # on repaired faces: merged
+    assert r.report.valid

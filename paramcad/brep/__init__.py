@@ -139,17 +139,21 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     h_prev, n_miss_prev = np.inf, 1 << 62  # Hausdorff distance and faces over it before the last face split
     best: tuple[Any, ...] | None = None
     surface_cache: dict[bytes, Any] = {}  # border curves and patch surfaces by their inputs, across rounds
+    repaired = np.zeros(len(f), dtype=bool)  # faces of the patches an earlier round found invalid
 
-    def refined(patches: np.ndarray, split_analytic: bool = False, repair: bool = False) -> Segmentation | None:
+    def refined(patches: np.ndarray, split_analytic: bool = False, repair: bool = False,
+                dissolve: np.ndarray | None = None) -> Segmentation | None:
         """A refined segmentation, or None when no round is left or the count would pass the maximum
-        (``repair``: splits of invalid faces, which the maximum does not block: a valid solid comes first)."""
+        (``repair``: splits of invalid faces, which the maximum does not block: a valid solid comes first;
+        ``dissolve``: invalid patches merged into a neighbour instead)."""
         nonlocal rounds, repairs
         if repair and repairs >= config.repair_rounds:
             return None
         if not repair and (rounds - repairs >= config.max_rounds or seg.n_patches >= cap):
             return None
         t0 = time.perf_counter()
-        new = _refine(topo, seg, patches, config, split_analytic, limit=not repair, cap=cap, lock=repair)
+        new = _refine(topo, seg, patches, config, split_analytic, limit=not repair, cap=cap, lock=repair,
+                      dissolve=dissolve)
         sec["segment"] += time.perf_counter() - t0
         if new is seg or (new.n_patches > cap and not repair):
             return None
@@ -181,8 +185,17 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             n_f = np.bincount(seg.labels, minlength=seg.n_patches)
             log.info("round %d: %d invalid faces: %s", rounds, len(bad_faces), ", ".join(
                 f"patch {p} ({seg.kind(p)}, {n_f[p]} triangles, {len(seg.loops[p])} borders)" for p in bad_faces[:8]))
-            new = refined(np.array(bad_faces), split_analytic=True, repair=True)
+            # merged whole into a neighbour: patches too small to split, and those that lie
+            # mostly on faces an earlier repair touched (motor can, 2,048 points: a 7-triangle
+            # face merged into its neighbour, whose split gave a 7-triangle invalid face again,
+            # for 3 rounds); so a region that stays invalid grows instead of splitting again
+            bad = np.array(bad_faces)
+            recurring = np.array([repaired[seg.labels == p].mean() >= 0.5 for p in bad])
+            merge = bad[(n_f[bad] < 2 * config.min_patch_faces) | recurring]
+            repaired[np.isin(seg.labels, bad)] = True
+            new = refined(bad, split_analytic=True, repair=True, dissolve=merge)
             if new is not None:
+                repaired[np.isin(new.labels, np.unique(new.labels[np.isin(seg.labels, merge)]))] = True  # hosts
                 seg, levels = new, {}
                 continue
         t = time.perf_counter()
@@ -276,19 +289,20 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
 
 def _refine(
     topo: Any, seg: Segmentation, patches: np.ndarray, config: BRepConfig, split_analytic: bool = False,
-    limit: bool = True, cap: int | None = None, lock: bool = False,
+    limit: bool = True, cap: int | None = None, lock: bool = False, dissolve: np.ndarray | None = None,
 ) -> Segmentation:
     """Split the free-form patches among ``patches`` and turn analytic ones free-form
     (or split them too, with ``split_analytic``); with ``limit`` at most up to ``cap``
-    patches; ``lock``: the split patches' faces are locked against merges, and patches
-    too small to split are merged whole into a neighbour (the repair).
-    Returns ``seg`` itself when the refined patches cannot all be made discs."""
+    patches; ``lock``: the split patches' faces are locked against merges (the repair);
+    ``dissolve``: those of ``patches`` to merge whole into a neighbour instead (with
+    ``split_analytic``). Returns ``seg`` itself when the refined patches cannot all be made discs."""
     analytic = np.array([p for p in patches if seg.patch_primitive[p] >= 0], dtype=np.int64)
     free = np.array([p for p in patches if seg.patch_primitive[p] < 0], dtype=np.int64)
+    dissolve = np.zeros(0, dtype=np.int64) if dissolve is None else np.asarray(dissolve, dtype=np.int64)
     try:
         if split_analytic:
-            return refine_segmentation(topo, seg, config, split=patches, limit=limit, cap=cap, lock=lock,
-                                       dissolve=lock)
+            return refine_segmentation(topo, seg, config, split=np.setdiff1d(patches, dissolve), limit=limit,
+                                       cap=cap, lock=lock, dissolve=dissolve)
         return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit, cap=cap, lock=lock)
     except GeometryError:
         return seg

@@ -68,9 +68,12 @@ class BRepConfig:
     accept_fraction : a fit is accepted when its bound is <= accept_fraction * tolerance.
     curve_pole_spacing : border curves get about one pole per this length.
     max_rounds : split-and-refit rounds for patches that miss the tolerance.
-    repair_rounds : further rounds that split faces BRepCheck rejects (a valid solid
-        comes first: on a 2,048-point device shell the rounds for the tolerance used
-        up ``max_rounds`` while the repairs had taken 12 invalid faces down to 2).
+    repair_rounds : further rounds that split faces BRepCheck rejects, or merge them
+        into a neighbour (a valid solid comes first: on a 2,048-point device shell the
+        rounds for the tolerance used up ``max_rounds`` while the repairs had taken 12
+        invalid faces down to 2). On 2,048-point motor cans and hub caps 4 repairs
+        leave 1 invalid face; 2 more rounds only grew its merged region (43 -> 64 and
+        73 -> 176 triangles), still invalid, so the default stays at 4.
     check_samples : about this many points are sampled on the B-Rep faces for
         the B-Rep -> mesh distance.
     seed : RANSAC seed (the result is deterministic for a given seed).

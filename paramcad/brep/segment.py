@@ -409,12 +409,14 @@ def _dissolve(
     """Merge each patch in ``which`` whole into a neighbour (the repair of invalid faces
     too small to split in two).
 
-    The neighbour is the first, free-form ones before analytic ones and then by
-    shared edges, whose union with the patch is a disc; an analytic neighbour of
-    another primitive becomes free-form. The moved faces take the neighbour's
-    lock (``locked`` is updated in place); a patch with no such neighbour stays.
-    Measured on 2,048-point hub caps and motor cans: after 4 repair rounds of
-    splits 2 faces of 4-6 triangles each stayed invalid.
+    The neighbour is the first whose union with the patch is a disc, in the
+    order: free-form before analytic, unlocked before locked (a locked one may be
+    the other half of a repair split), then most shared edges; an analytic
+    neighbour of another primitive becomes free-form. The merged patch is locked
+    (``locked`` is updated in place): in the noisy clusters of 4-10-triangle patches
+    where such faces sit, the disc loop would split it again by its normal spread.
+    A patch with no such neighbour stays. Measured on 2,048-point hub caps and motor
+    cans: after 4 repair rounds of splits 2 faces of 4-6 triangles each stayed invalid.
     """
     labels = labels.copy()
     prim = prim.copy()
@@ -425,11 +427,12 @@ def _dissolve(
         cand, cnt = np.unique(nb[nb != q], return_counts=True)
         keep = np.array([int(r) not in gone for r in cand], dtype=bool)
         cand, cnt = cand[keep], cnt[keep]
-        for r in cand[np.lexsort((-cnt, prim[cand] >= 0))]:
+        held = np.array([bool(locked[labels == r].any()) for r in cand], dtype=bool)
+        for r in cand[np.lexsort((-cnt, held, prim[cand] >= 0))]:
             trial = labels.copy()
             trial[faces] = r
             if patch_is_disc(topo, trial)[r]:
-                locked[faces] = bool(locked[labels == r].any())
+                locked[trial == r] = True  # else the disc loop splits it again by its normal spread
                 labels = trial
                 if prim[r] >= 0 and prim[r] != prim[q]:
                     prim[r] = -1
@@ -776,12 +779,12 @@ def refine_segmentation(
     limit: bool = True,
     cap: int | None = None,
     lock: bool = False,
-    dissolve: bool = False,
+    dissolve: np.ndarray | list[int] = (),
 ) -> Segmentation:
-    """Split patches in two and/or turn analytic patches into free-form ones, then re-check.
+    """Split patches in two and/or turn analytic patches into free-form ones, and/or merge
+    patches whole into a neighbour (``dissolve``, :func:`_dissolve`), then re-check.
 
-    Patches with fewer than ``2 * min_patch_faces`` faces are not split; with
-    ``dissolve`` they are merged whole into a neighbour instead (:func:`_dissolve`).
+    Patches with fewer than ``2 * min_patch_faces`` faces are not split.
     With ``limit`` the patch count stays at or below ``cap`` (default ``max_patches``;
     the largest of the requested patches are split first); without it every requested
     patch is split (the repair of invalid faces). With ``lock`` the faces of the split
@@ -798,9 +801,9 @@ def refine_segmentation(
     if len(demote):
         prim[demote] = -1
     split = np.asarray(list(split), dtype=np.int64)
-    if len(split):
+    dissolve = np.setdiff1d(np.asarray(list(dissolve), dtype=np.int64), split)
+    if len(split) or len(dissolve):
         n_f = np.bincount(labels, minlength=len(prim))
-        small = split[n_f[split] < 2 * config.min_patch_faces]
         split = split[n_f[split] >= 2 * config.min_patch_faces]
         room = ((config.max_patches if cap is None else cap) - len(prim)) // 2  # leave room for the disc fixes
         if limit and len(split) > room:
@@ -808,9 +811,9 @@ def refine_segmentation(
             split = split[np.argsort(-area[split])][: max(room, 0)]
         if lock:
             locked[np.isin(labels, split)] = True
-        if dissolve and len(small):  # before the split: labels of the small patches still hold
+        if len(dissolve):  # before the split: the patch labels still hold
             split_faces = np.isin(labels, split)
-            labels, prim = _dissolve(topo, labels, prim, small, locked)
+            labels, prim = _dissolve(topo, labels, prim, dissolve, locked)
             split = np.unique(labels[split_faces])
         labels, prim = _split_patches(topo, labels, prim, split, config, weights)
     labels = _smooth_borders(topo, labels, prim, locked=locked)
