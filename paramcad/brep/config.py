@@ -71,9 +71,9 @@ class BRepConfig:
     repair_rounds : further rounds that split faces BRepCheck rejects, or merge them
         into a neighbour (a valid solid comes first: on a 2,048-point device shell the
         rounds for the tolerance used up ``max_rounds`` while the repairs had taken 12
-        invalid faces down to 2). On 2,048-point motor cans and hub caps 4 repairs
-        leave 1 invalid face; 2 more rounds only grew its merged region (43 -> 64 and
-        73 -> 176 triangles), still invalid, so the default stays at 4.
+        invalid faces down to 2). On a 2,048-point hub cap 4 repairs left 1 invalid
+        face and the 5th made the solid valid (the merged region grew 73 -> 176
+        triangles and then became valid); on a motor can 6 left 1.
     check_samples : about this many points are sampled on the B-Rep faces for
         the B-Rep -> mesh distance.
     seed : RANSAC seed (the result is deterministic for a given seed).
@@ -109,7 +109,7 @@ class BRepConfig:
     accept_fraction: float = 0.8
     curve_pole_spacing: float = 3.0
     max_rounds: int = 4
-    repair_rounds: int = 4
+    repair_rounds: int = 6
     check_samples: int = 40_000
     seed: int = 0
 
