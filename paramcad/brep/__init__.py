@@ -17,7 +17,8 @@ Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
                 patches over the tolerance are split (or turned from analytic
                 into free-form) and refitted, at most ``max_rounds`` times
                 (and at most ``repair_rounds`` more to split invalid faces, or
-                merge those too small to split into a neighbour),
+                merge into a neighbour those too small to split or lying
+                mostly on faces an earlier repair touched),
                 and only while each round lowers the worst patch bound, and
                 each check the Hausdorff distance, by 5 %;
                 the best solid of the rounds is returned (valid first, then
@@ -190,7 +191,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             # face merged into its neighbour, whose split gave a 7-triangle invalid face again,
             # for 3 rounds); so a region that stays invalid grows instead of splitting again
             bad = np.array(bad_faces)
-            recurring = np.array([repaired[seg.labels == p].mean() >= 0.5 for p in bad])
+            recurring = np.bincount(seg.labels, weights=repaired, minlength=seg.n_patches)[bad] >= 0.5 * n_f[bad]
             merge = bad[(n_f[bad] < 2 * config.min_patch_faces) | recurring]
             repaired[np.isin(seg.labels, bad)] = True
             new = refined(bad, split_analytic=True, repair=True, dissolve=merge)

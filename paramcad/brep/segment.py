@@ -427,7 +427,7 @@ def _dissolve(
         cand, cnt = np.unique(nb[nb != q], return_counts=True)
         keep = np.array([int(r) not in gone for r in cand], dtype=bool)
         cand, cnt = cand[keep], cnt[keep]
-        held = np.array([bool(locked[labels == r].any()) for r in cand], dtype=bool)
+        held = np.bincount(labels, weights=locked, minlength=len(prim))[cand] > 0
         for r in cand[np.lexsort((-cnt, held, prim[cand] >= 0))]:
             trial = labels.copy()
             trial[faces] = r
