@@ -53,7 +53,8 @@ DEFAULT_ANGULAR: float = 0.2
 _WELD_TOL: float = 1e-6
 #: A face BRepMesh leaves without triangles at the asked deflection is meshed again
 #: at these multiples of it (a fitted 2,048-point motor can: one B-spline face of
-#: 15 mm^2 got none at 0.02 and 0.1 mm and 40 triangles at 0.5 mm).
+#: 15 mm^2 got none at 0.02 mm; meshed alone, none up to 0.32 mm and 157 triangles
+#: at 1.28 mm, tests/fixtures/untriangulable_bspline_face.brep).
 RETRY_DEFLECTION_FACTORS: tuple[float, ...] = (4.0, 16.0, 64.0)
 
 
