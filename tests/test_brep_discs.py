@@ -246,3 +246,51 @@ def test_repair_merges_a_patch_too_small_to_split():
     host = merged.labels[tri[0]]
     assert (merged.labels[tri] == host).all() and (merged.labels == host).sum() > len(tri)
     assert patch_is_disc(topo, merged.labels).all()
+
+
+def _folded_cap():
+    """An icosphere split into a cap of polar angle < 120 deg (folded: the faces past
+    90 deg face away from its mean normal, the pole) and the rest."""
+    m = trimesh.creation.icosphere(subdivisions=3, radius=30.0)
+    topo = mesh_topology(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
+    polar = np.degrees(np.arccos(np.clip(topo.centroids[:, 2] / np.linalg.norm(topo.centroids, axis=1), -1, 1)))
+    labels = (polar >= 120.0).astype(np.int64)  # 0: the folded cap, 1: the bottom cap
+    return topo, labels, polar
+
+
+def test_folded_patches_finds_a_cap_past_the_equator():
+    """A cap of 120 deg folds over its mean plane, one of 80 deg does not (analytic oracle:
+    the mean normal of a spherical cap is its axis; faces past 90 deg have cos < 0)."""
+    from paramcad.brep.segment import folded_patches
+
+    topo, labels, polar = _folded_cap()
+    assert folded_patches(topo, labels).tolist() == [0]
+    assert folded_patches(topo, labels, np.array([1])).tolist() == []
+    small = np.where(polar < 80.0, 0, 1)  # now the other side (100 deg) folds
+    assert folded_patches(topo, small).tolist() == [1]
+
+
+def test_unfold_cuts_a_fold_into_discs_facing_one_way():
+    """_unfold cuts the folded cap into the pieces facing towards (polar < 90 deg) and away
+    from its mean normal and locks them; refine_segmentation(unfold=...) then makes every
+    piece a disc and none of them folds."""
+    from paramcad.brep.segment import Segmentation, _unfold, extract_borders, folded_patches, refine_segmentation
+
+    topo, labels, polar = _folded_cap()
+    locked = np.zeros(len(labels), dtype=bool)
+    new, prim = _unfold(topo, labels, np.array([-1, -1]), np.array([0]), locked)
+    assert len(prim) >= 3 and (prim == -1).all()  # (+ faces exactly at 90 deg, cut again)
+    cap = labels == 0
+    towards, away = np.unique(new[cap & (polar < 89.0)]), np.unique(new[cap & (polar > 91.0)])
+    assert len(towards) == 1 and len(away) == 1 and towards[0] != away[0]
+    assert locked[cap].all() and not locked[~cap].any()
+    assert len(np.unique(new[~cap])) == 1 and np.unique(new[~cap])[0] not in (towards[0], away[0])
+    # through the segmentation, on discs: the folded cap in two halves (0, 2), each still folded
+    half = np.where(cap & (topo.centroids[:, 0] >= 0), 0, np.where(cap, 2, 1))
+    seg = Segmentation(half, np.array([-1, -1, -1]), (), *extract_borders(topo, half))
+    assert folded_patches(topo, seg.labels).tolist() == [0, 2]
+    out = refine_segmentation(topo, seg, BRepConfig(min_patches=2, max_patches=200), unfold=[0], lock=True)
+    assert patch_is_disc(topo, out.labels).all()
+    pieces = np.unique(out.labels[half == 0])
+    assert len(pieces) >= 2 and not len(folded_patches(topo, out.labels, pieces))
+    assert out.locked is not None and out.locked[half == 0].all()

@@ -518,3 +518,71 @@ def test_a_face_that_stays_invalid_is_merged_not_split_again(monkeypatch):
     assert len(first["dissolve"]) == 0  # a large patch, never repaired: split
     assert list(second["dissolve"]) == list(second["patches"])  # on repaired faces: merged
     assert r.report.valid
+
+
+def test_a_folded_invalid_face_is_cut_by_its_facing_sides(monkeypatch):
+    """fit_brep's repair of an invalid face that folds over its mean plane (some triangle
+    facing away from its mean normal): the patch is cut into its facing pieces (``unfold``)
+    instead of being split by 2-means or merged, and no piece folds. The fold is a real
+    one (a sphere with a vertex pulled through to 40 % of the radius, every disc accepted
+    by the segmentation, whose own cut of folds is off); BRepCheck's first verdict is
+    replaced by the folded patches."""
+    import paramcad.brep as B
+    from paramcad.brep.mesh import mesh_topology
+    from paramcad.brep.segment import folded_patches
+
+    v, f = _icosphere(3)
+    v[0] *= 0.4  # a deep dimple: its 5 faces turn by more than 90 deg from their neighbours
+    topo = mesh_topology(v, f)
+    calls: list[dict] = []
+    real_refine, real_invalid = B._refine, B._invalid_faces
+    state: dict = {}
+
+    def planted_invalid(built):
+        if not calls:
+            state["folded"] = folded_patches(topo, state["seg"].labels)
+            state["faces"] = np.isin(state["seg"].labels, state["folded"])
+            return [int(q) for q in state["folded"]]
+        return real_invalid(built)
+
+    def spy_refine(topo_, seg, patches, config, split_analytic=False, **kw):
+        calls.append({"patches": np.asarray(patches), "unfold": kw.get("unfold"), "dissolve": kw.get("dissolve")})
+        new = real_refine(topo_, seg, patches, config, split_analytic, **kw)
+        calls[-1]["new"] = new
+        return new
+
+    real_build = B.build_solid
+
+    def spy_build(seg, geo):
+        state["seg"] = seg
+        return real_build(seg, geo)
+
+    monkeypatch.setattr(B, "_invalid_faces", planted_invalid)
+    monkeypatch.setattr(B, "_refine", spy_refine)
+    monkeypatch.setattr(B, "build_solid", spy_build)
+    fit_brep(v, f, dataclasses.replace(SMALL, max_rounds=0, spread_rounds=0, unfold_patches=False))
+    assert len(state["folded"]) >= 1  # the dimple folds the patch that holds it
+    first = next(c for c in calls if c["unfold"] is not None)
+    assert sorted(first["unfold"]) == sorted(state["folded"]) and not np.isin(first["dissolve"], state["folded"]).any()
+    new = first["new"]
+    pieces = np.unique(new.labels[state["faces"]])
+    assert len(pieces) > len(state["folded"]) and not len(folded_patches(topo, new.labels, pieces))
+    assert new.locked is not None and new.locked[state["faces"]].all()
+
+
+def test_the_segmentation_cuts_folded_patches():
+    """With ``unfold_patches`` (the default) no free-form patch of the segmentation folds,
+    also where the disc loop accepts every disc (the dimpled sphere above); without it
+    the dimple's patch folds."""
+    from paramcad.brep.mesh import mesh_topology
+    from paramcad.brep.segment import folded_patches, patch_is_disc, segment
+
+    v, f = _icosphere(3)
+    v[0] *= 0.4
+    topo = mesh_topology(v, f)
+    cfg = dataclasses.replace(SMALL, spread_rounds=0)
+    off = segment(topo, dataclasses.replace(cfg, unfold_patches=False))
+    assert len(folded_patches(topo, off.labels, np.flatnonzero(off.patch_primitive < 0))) >= 1
+    on = segment(topo, cfg)
+    assert not len(folded_patches(topo, on.labels, np.flatnonzero(on.patch_primitive < 0)))
+    assert patch_is_disc(topo, on.labels).all() and on.n_patches > off.n_patches

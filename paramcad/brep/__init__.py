@@ -48,7 +48,7 @@ from paramcad.brep.config import DEFAULT_BREP_CONFIG, BRepConfig
 from paramcad.brep.assemble import BuiltSolid, build_solid
 from paramcad.brep.fit import Geometry, fit_geometry
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
-from paramcad.brep.segment import Segmentation, refine_segmentation, segment
+from paramcad.brep.segment import Segmentation, folded_patches, refine_segmentation, segment
 from paramcad.errors import GeometryError
 
 log = logging.getLogger("paramcad.brep")
@@ -143,7 +143,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     repaired = np.zeros(len(f), dtype=bool)  # faces of the patches an earlier round found invalid
 
     def refined(patches: np.ndarray, split_analytic: bool = False, repair: bool = False,
-                dissolve: np.ndarray | None = None) -> Segmentation | None:
+                dissolve: np.ndarray | None = None, unfold: np.ndarray | None = None) -> Segmentation | None:
         """A refined segmentation, or None when no round is left or the count would pass the maximum
         (``repair``: splits of invalid faces, which the maximum does not block: a valid solid comes first;
         ``dissolve``: invalid patches merged into a neighbour instead)."""
@@ -154,7 +154,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             return None
         t0 = time.perf_counter()
         new = _refine(topo, seg, patches, config, split_analytic, limit=not repair, cap=cap, lock=repair,
-                      dissolve=dissolve)
+                      dissolve=dissolve, unfold=unfold)
         sec["segment"] += time.perf_counter() - t0
         if new is seg or (new.n_patches > cap and not repair):
             return None
@@ -191,10 +191,13 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             # face merged into its neighbour, whose split gave a 7-triangle invalid face again,
             # for 3 rounds); so a region that stays invalid grows instead of splitting again
             bad = np.array(bad_faces)
+            # patches that fold over their mean plane are cut into the pieces facing towards
+            # and away from it: neither a merge nor a split by 2-means removes a fold
+            fold = folded_patches(topo, seg.labels, bad[seg.patch_primitive[bad] < 0])
             recurring = np.bincount(seg.labels, weights=repaired, minlength=seg.n_patches)[bad] >= 0.5 * n_f[bad]
-            merge = bad[(n_f[bad] < 2 * config.min_patch_faces) | recurring]
+            merge = np.setdiff1d(bad[(n_f[bad] < 2 * config.min_patch_faces) | recurring], fold)
             repaired[np.isin(seg.labels, bad)] = True
-            new = refined(bad, split_analytic=True, repair=True, dissolve=merge)
+            new = refined(bad, split_analytic=True, repair=True, dissolve=merge, unfold=fold)
             if new is not None:
                 repaired[np.isin(new.labels, np.unique(new.labels[np.isin(seg.labels, merge)]))] = True  # hosts
                 seg, levels = new, {}
@@ -291,19 +294,23 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
 def _refine(
     topo: Any, seg: Segmentation, patches: np.ndarray, config: BRepConfig, split_analytic: bool = False,
     limit: bool = True, cap: int | None = None, lock: bool = False, dissolve: np.ndarray | None = None,
+    unfold: np.ndarray | None = None,
 ) -> Segmentation:
     """Split the free-form patches among ``patches`` and turn analytic ones free-form
     (or split them too, with ``split_analytic``); with ``limit`` at most up to ``cap``
     patches; ``lock``: the split patches' faces are locked against merges (the repair);
     ``dissolve``: those of ``patches`` to merge whole into a neighbour instead (with
-    ``split_analytic``). Returns ``seg`` itself when the refined patches cannot all be made discs."""
+    ``split_analytic``); ``unfold``: those to cut into the pieces facing towards and away
+    from their mean normal (with ``split_analytic``). Returns ``seg`` itself when the refined
+    patches cannot all be made discs."""
     analytic = np.array([p for p in patches if seg.patch_primitive[p] >= 0], dtype=np.int64)
     free = np.array([p for p in patches if seg.patch_primitive[p] < 0], dtype=np.int64)
     dissolve = np.zeros(0, dtype=np.int64) if dissolve is None else np.asarray(dissolve, dtype=np.int64)
+    unfold = np.zeros(0, dtype=np.int64) if unfold is None else np.asarray(unfold, dtype=np.int64)
     try:
         if split_analytic:
-            return refine_segmentation(topo, seg, config, split=np.setdiff1d(patches, dissolve), limit=limit,
-                                       cap=cap, lock=lock, dissolve=dissolve)
+            return refine_segmentation(topo, seg, config, split=np.setdiff1d(patches, np.union1d(dissolve, unfold)),
+                                       limit=limit, cap=cap, lock=lock, dissolve=dissolve, unfold=unfold)
         return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit, cap=cap, lock=lock)
     except GeometryError:
         return seg

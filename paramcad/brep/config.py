@@ -56,6 +56,11 @@ class BRepConfig:
         pieces are not merged again. Without it, the few small patches around a
         mesh's tiny handles split and merge for 40 rounds and the segmentation
         fails (2 of 3,303 patches on a 2,048-point radome).
+    unfold_patches : cut free-form patches that fold over their mean plane (a raw
+        triangle facing away from the mean normal) into the pieces facing towards
+        and away from it, at the end of every segmentation
+        (:func:`paramcad.brep.segment._cut_folds`). False: only invalid faces that
+        fold are cut (in the repair).
     crease_weight : geodesic k-means edge length factor ``1 + crease_weight (1 - cos)``.
     lloyd_iterations : geodesic Lloyd iterations of the k-means segmentation.
     min_patch_faces : smaller patches are merged into a neighbour (and only patches with
@@ -100,6 +105,7 @@ class BRepConfig:
     patch_budget: str = "gauss_map"
     spread_rounds: int = 12
     peel_round: int = 16
+    unfold_patches: bool = True
     crease_weight: float = 10.0
     lloyd_iterations: int = 4
     min_patch_faces: int = 4

@@ -34,6 +34,9 @@ Steps (:func:`segment`):
    in two by geodesic 2-means, until none is left. A patch that stays no disc
    (splits and merges cycle around a mesh's tiny handles) is cut into disc
    pieces by :func:`paramcad.brep.discs.peel_discs` and locked against merges.
+   Last, free-form patches that fold (a raw triangle facing away from the
+   patch's mean normal) are cut into the pieces facing towards and away from
+   it, locked (:func:`_cut_folds`).
 5. Borders (:func:`extract_borders`): corners are the vertices where three or
    more patches meet; a border is a chain of mesh edges between two corners
    with one patch on each side.
@@ -55,7 +58,7 @@ from paramcad.errors import GeometryError
 from paramcad.primitives import Cylinder, Plane
 
 __all__ = ["Border", "Segmentation", "segment", "refine_segmentation", "extract_borders", "patch_is_disc",
-           "scale_normals", "gauss_map_areas"]
+           "scale_normals", "gauss_map_areas", "folded_patches"]
 
 
 @dataclass(frozen=True)
@@ -278,9 +281,15 @@ def _kmeans(
 # ------------------------------------------------------------ patch checks
 
 
+def _area_normals(topo: MeshTopology, labels: np.ndarray, p: int, normals: np.ndarray | None = None) -> np.ndarray:
+    """(p, 3) sum of area * normal over each patch's faces (``normals``: default the raw ones)."""
+    nrm = topo.normals if normals is None else normals
+    return np.stack([np.bincount(labels, weights=topo.areas * nrm[:, j], minlength=p) for j in range(3)], axis=1)
+
+
 def _normal_spread_ok(topo: MeshTopology, labels: np.ndarray, p: int, config: BRepConfig,
                       normals: np.ndarray) -> np.ndarray:
-    m = np.stack([np.bincount(labels, weights=topo.areas * normals[:, j], minlength=p) for j in range(3)], axis=1)
+    m = _area_normals(topo, labels, p, normals)
     m /= np.maximum(np.linalg.norm(m, axis=1), 1e-300)[:, None]
     cos = np.einsum("ij,ij->i", normals, m[labels])
     worst = np.full(p, 1.0)
@@ -409,8 +418,9 @@ def _dissolve(
     """Merge each patch in ``which`` whole into a neighbour (the repair of invalid faces
     too small to split in two).
 
-    The neighbour is the first whose union with the patch is a disc, in the
-    order: free-form before analytic, unlocked before locked (a locked one may be
+    The neighbour is the first whose union with the patch is a disc that does not
+    fold (:func:`folded_patches`; a merge must not make the fold that
+    :func:`_unfold` cuts), in the order: free-form before analytic, unlocked before locked (a locked one may be
     the other half of a repair split), then most shared edges; an analytic
     neighbour of another primitive becomes free-form. The merged patch is locked
     (``locked`` is updated in place): in the noisy clusters of 4-10-triangle patches
@@ -431,13 +441,68 @@ def _dissolve(
         for r in cand[np.lexsort((-cnt, held, prim[cand] >= 0))]:
             trial = labels.copy()
             trial[faces] = r
-            if patch_is_disc(topo, trial)[r]:
+            if patch_is_disc(topo, trial)[r] and (prim[r] >= 0 or not len(folded_patches(topo, trial, [r]))):
                 locked[trial == r] = True  # else the disc loop splits it again by its normal spread
                 labels = trial
                 if prim[r] >= 0 and prim[r] != prim[q]:
                     prim[r] = -1
                 break
     return _relabel_with(labels, prim)
+
+
+def folded_patches(topo: MeshTopology, labels: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
+    """Free-form candidates among ``which`` (default all) that fold over their mean plane.
+
+    A patch folds where one of its triangles faces away from the patch's
+    area-weighted mean normal (raw normals, cos <= 0): no height field over the
+    mean plane covers it, and its border chains can cross in that plane.
+    Returns the folded patch ids (sorted).
+    """
+    p = int(labels.max()) + 1
+    m = _area_normals(topo, labels, p)
+    cos = np.einsum("ij,ij->i", topo.normals, m[labels])
+    flipped = np.bincount(labels, weights=cos <= 0, minlength=p) > 0
+    cand = np.arange(p) if which is None else np.asarray(which, dtype=np.int64)
+    return np.sort(cand[flipped[cand]])
+
+
+def _unfold(
+    topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, which: np.ndarray, locked: np.ndarray,
+    rounds: int = 8, coherence: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cut each patch in ``which`` into the connected pieces of its triangles that face
+    towards and away from its mean normal, and lock the pieces (``locked``, in place);
+    a piece that folds over its own mean plane is cut again (at most ``rounds`` times)
+    if its normals are coherent (``|sum a_i n_i| >= coherence * sum a_i``): a piece
+    without a clear mean normal (a band around a sphere) would shatter by the sign of a
+    noisy direction, and is left to the disc loop's splits.
+
+    The repair of faces that fold (:func:`folded_patches`): on the 2,048-point motor
+    can the last invalid face was a 64-triangle patch with 13 triangles facing away
+    (cos down to -0.72) whose border chains crossed in its mean plane; merging it into
+    a neighbour or splitting it by geodesic 2-means kept the fold inside one patch for
+    6 rounds. Locked pieces are neither merged nor smoothed away, however small.
+    """
+    which = np.asarray(which, dtype=np.int64)
+    for _ in range(rounds):
+        if not len(which):
+            break
+        p = len(prim)
+        m = _area_normals(topo, labels, p)
+        away = np.einsum("ij,ij->i", topo.normals, m[labels]) <= 0
+        sel = np.isin(labels, which)
+        locked[sel] = True
+        side = np.where(sel, 2 * labels + away, 2 * labels)  # a patch's two sides are two labels
+        comp = _components(topo, side)
+        labels = labels.copy()
+        labels[sel] = p + comp[sel]
+        prim = np.concatenate([prim, np.full(int(comp[sel].max(initial=-1)) + 1, -1, dtype=np.int64)])
+        labels, prim = _relabel_with(labels, prim)
+        pieces = np.unique(labels[sel])
+        m = _area_normals(topo, labels, len(prim))
+        coherent = np.linalg.norm(m, axis=1) >= coherence * np.bincount(labels, weights=topo.areas, minlength=len(prim))
+        which = folded_patches(topo, labels, pieces[coherent[pieces]])
+    return labels, prim
 
 
 def _smooth_borders(
@@ -533,6 +598,35 @@ def _enforce(
         if len(big):
             labels, prim = _split_patches(topo, labels, prim, big, config, weights)
     raise GeometryError("segmentation: could not make every patch a disc in 40 rounds")
+
+
+def _cut_folds(
+    topo: MeshTopology,
+    labels: np.ndarray,
+    prim: np.ndarray,
+    primitives: list[Plane | Cylinder],
+    config: BRepConfig,
+    weights: tuple[np.ndarray, np.ndarray, np.ndarray],
+    normals: np.ndarray,
+    locked: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step 4's last rule (``config.unfold_patches``): free-form patches that fold over
+    their mean plane (:func:`folded_patches`) are cut by :func:`_unfold`, then the disc
+    loop runs again for the pieces.
+
+    The disc loop's normal-spread test reads scale-averaged normals and gives up on
+    noisy patches (``spread_rounds``); a fold of the raw triangles is what makes a face
+    invalid: at the first build of a 2,048-point motor can 42 of its 45 invalid faces
+    were folded patches (288 of 9,288 free-form patches folded), on a hub cap 24 of 27.
+    """
+    if not config.unfold_patches:
+        return labels, prim, locked
+    fold = folded_patches(topo, labels, np.flatnonzero(prim < 0))
+    if not len(fold):
+        return labels, prim, locked
+    locked = locked.copy()
+    labels, prim = _unfold(topo, labels, prim, fold, locked)
+    return _enforce(topo, labels, prim, primitives, config, weights, normals, locked)
 
 
 def _peel(
@@ -766,6 +860,7 @@ def _segment(topo: MeshTopology, config: BRepConfig, analytic: bool, normals: np
     labels = _smooth_borders(topo, labels, prim)
     labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights, normals)
     labels, prim, locked = _ensure_count(topo, labels, prim, primitives, config, weights, normals, locked)
+    labels, prim, locked = _cut_folds(topo, labels, prim, primitives, config, weights, normals, locked)
     corners, borders, loops = extract_borders(topo, labels)
     return Segmentation(labels, prim, tuple(primitives), corners, borders, loops, locked)
 
@@ -780,9 +875,12 @@ def refine_segmentation(
     cap: int | None = None,
     lock: bool = False,
     dissolve: np.ndarray | list[int] = (),
+    unfold: np.ndarray | list[int] = (),
 ) -> Segmentation:
     """Split patches in two and/or turn analytic patches into free-form ones, and/or merge
-    patches whole into a neighbour (``dissolve``, :func:`_dissolve`), then re-check.
+    patches whole into a neighbour (``dissolve``, :func:`_dissolve`), and/or cut folded
+    free-form patches into the pieces that face towards and away from their mean normal
+    (``unfold``, :func:`_unfold`; before the rest, and the pieces are locked), then re-check.
 
     Patches with fewer than ``2 * min_patch_faces`` faces are not split.
     With ``limit`` the patch count stays at or below ``cap`` (default ``max_patches``;
@@ -802,6 +900,13 @@ def refine_segmentation(
         prim[demote] = -1
     split = np.asarray(list(split), dtype=np.int64)
     dissolve = np.setdiff1d(np.asarray(list(dissolve), dtype=np.int64), split)
+    unfold = np.asarray(list(unfold), dtype=np.int64)
+    unfold = unfold[prim[unfold] < 0] if len(unfold) else unfold
+    if len(unfold):  # the other requests by their faces: the cut relabels every patch
+        old = labels
+        labels, prim = _unfold(topo, labels, prim, unfold, locked)
+        split = np.unique(labels[np.isin(old, np.setdiff1d(split, unfold))])
+        dissolve = np.unique(labels[np.isin(old, np.setdiff1d(dissolve, unfold))])
     if len(split) or len(dissolve):
         n_f = np.bincount(labels, minlength=len(prim))
         split = split[n_f[split] >= 2 * config.min_patch_faces]
@@ -817,7 +922,8 @@ def refine_segmentation(
             split = np.unique(labels[split_faces])
         labels, prim = _split_patches(topo, labels, prim, split, config, weights)
     labels = _smooth_borders(topo, labels, prim, locked=locked)
-    labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights,
-                                    scale_normals(topo, config.normal_scale), locked)
+    normals = scale_normals(topo, config.normal_scale)
+    labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights, normals, locked)
+    labels, prim, locked = _cut_folds(topo, labels, prim, primitives, config, weights, normals, locked)
     corners, borders, loops = extract_borders(topo, labels)
     return Segmentation(labels, prim, tuple(primitives), corners, borders, loops, locked)
