@@ -586,3 +586,59 @@ def test_the_segmentation_cuts_folded_patches():
     on = segment(topo, cfg)
     assert not len(folded_patches(topo, on.labels, np.flatnonzero(on.patch_primitive < 0)))
     assert patch_is_disc(topo, on.labels).all() and on.n_patches > off.n_patches
+
+
+def _polyline_curve(points) -> CurveFit:
+    """A degree-1 CurveFit through the points (a chain), uniform parameters."""
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    inner = np.linspace(0.0, 1.0, n)[1:-1]
+    return CurveFit(pts, np.concatenate([[0.0, 0.0], inner, [1.0, 1.0]]), 1)
+
+
+def test_face_crossings_finds_a_curve_that_crosses_itself():
+    """face_crossings reports (b, b) for a curve that loops in the face's plane (a figure
+    of eight), nothing for a simple one; neighbouring segments that share a point do not count."""
+    from paramcad.brep.borders import face_crossings
+    from paramcad.brep.geometry import FaceGeometry
+
+    fg = FaceGeometry("bspline", np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]), -1)
+    loop = _polyline_curve([[0, 0, 0], [2, 2, 0.3], [2, 0, 0.1], [0, 2, 0.0]])  # crosses at (1, 1)
+    simple = _polyline_curve([[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]])
+    curves = [loop, simple]
+    assert face_crossings(fg, [0], curves) == {(0, 0)}
+    assert face_crossings(fg, [1], curves) == set()
+    far = _polyline_curve([[10, 0, 0], [12, 0, 0]])
+    assert face_crossings(fg, [1, 2], [loop, simple, far]) == set()
+    assert face_crossings(fg, [0, 2], [loop, simple, far]) == {(0, 0)}
+
+
+def test_frame_candidates_untangle_chains_that_cross_in_the_mean_plane():
+    """Two chains leaving a shared corner cross in the xy plane (their mean plane) but
+    not when seen along a tilted direction: _frame_candidates offers, least tilted first,
+    a direction in which face_crossings finds nothing; every candidate is a unit vector
+    on the mean's side."""
+    from paramcad.brep.borders import face_crossings
+    from paramcad.brep.fit import TILTS_DEG, _frame_candidates
+    from paramcad.brep.geometry import FaceGeometry
+    from paramcad.primitives import orthonormal_frame
+
+    a = _polyline_curve([[0, 0, 0], [2, 0.1, 0], [4, 0, 0]])
+    b = _polyline_curve([[0, 0, 0], [2, -0.1, 1.0], [4, 0.3, 2.0]])  # climbs while it crosses a in xy
+    mean = np.array([0.0, 0.0, 1.0])
+    flat = FaceGeometry("bspline", np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), mean, -1)
+    assert face_crossings(flat, [0, 1], [a, b]) == {(0, 1)}
+    loop = np.array([[0, 0, 0], [2, 0.1, 0], [4, 0, 0], [4, 0.3, 2.0], [2, -0.1, 1.0]], dtype=np.float64)
+    normals = np.tile(mean, (4, 1))
+    cands = _frame_candidates(loop, normals, np.ones(4), mean)
+    assert len(cands) >= 12 * len(TILTS_DEG)
+    assert np.allclose(np.linalg.norm(cands, axis=1), 1.0) and all(c @ mean > 0 for c in cands)
+    tilts = [float(np.degrees(np.arccos(np.clip(c @ mean, -1, 1)))) for c in cands]
+    assert tilts == sorted(tilts)
+    ok = []
+    for n in cands:
+        e1, e2 = orthonormal_frame(n)
+        ok.append(not face_crossings(FaceGeometry("bspline", np.zeros(3), e1, e2, n, -1), [0, 1], [a, b]))
+    assert any(ok)
+    assert not any(o for o, t in zip(ok, tilts) if t < 1e-6)  # the mean direction itself is no cure
+    assert 0 < tilts[ok.index(True)] <= max(TILTS_DEG)

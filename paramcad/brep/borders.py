@@ -21,7 +21,7 @@ from paramcad.brep.mesh import MeshTopology
 from paramcad.brep.segment import Segmentation
 from paramcad.primitives import Cylinder, Plane, orthonormal_frame
 
-__all__ = ["CORNER_MOVE", "wire_crossings"]
+__all__ = ["CORNER_MOVE", "wire_crossings", "face_crossings"]
 
 CORNER_MOVE = 0.2
 """A free-form corner moves at most this times the tolerance onto its 2-ring quadric (it stays near the mesh)."""
@@ -279,14 +279,12 @@ def _uv_polyline(fg: FaceGeometry, cf: CurveFit, xyz: np.ndarray | None = None) 
     return uv
 
 
-def _segments_cross(p: np.ndarray, q: np.ndarray) -> bool:
-    """Whether polylines p and q (k, 2) cross properly.
+def _crossing_matrix(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(len(p) - 1, len(q) - 1) bool: segment i of polyline p crosses segment j of q properly.
 
     Touching (e.g. at a shared end point) does not count: an orientation
     below 1e-9 of the product of the segment lengths is taken as zero.
     """
-    if (np.maximum(p.min(axis=0), q.min(axis=0)) > np.minimum(p.max(axis=0), q.max(axis=0))).any():
-        return False
     a, b = p[:-1, None, :], p[1:, None, :]
     c, d = q[None, :-1, :], q[None, 1:, :]
 
@@ -302,7 +300,41 @@ def _segments_cross(p: np.ndarray, q: np.ndarray) -> bool:
     def sgn(o: np.ndarray) -> np.ndarray:
         return np.where(o > eps, 1, np.where(o < -eps, -1, 0))
 
-    return bool(((sgn(o1) * sgn(o2) < 0) & (sgn(o3) * sgn(o4) < 0)).any())
+    return (sgn(o1) * sgn(o2) < 0) & (sgn(o3) * sgn(o4) < 0)
+
+
+def _segments_cross(p: np.ndarray, q: np.ndarray) -> bool:
+    """Whether polylines p and q (k, 2) cross properly (:func:`_crossing_matrix`)."""
+    if (np.maximum(p.min(axis=0), q.min(axis=0)) > np.minimum(p.max(axis=0), q.max(axis=0))).any():
+        return False
+    return bool(_crossing_matrix(p, q).any())
+
+
+def _self_crosses(p: np.ndarray) -> bool:
+    """Whether polyline p (k, 2) crosses itself (two segments that are not neighbours)."""
+    if len(p) < 4:
+        return False
+    return bool(np.triu(_crossing_matrix(p, p), k=2).any())
+
+
+def face_crossings(fg: FaceGeometry, ids: list[int], curves: list[CurveFit],
+                   xyz: dict[int, np.ndarray] | None = None) -> set[tuple[int, int]]:
+    """Pairs of the border ids ``ids`` (one face's loop) whose curves cross in the face's
+    parameter plane; ``(b, b)`` for a curve that crosses itself. ``xyz``: the curves at
+    ``_CROSS_T``, by id, where known."""
+    pts = {b: (xyz[b] if xyz is not None and b in xyz else curves[b](_CROSS_T)) for b in ids}
+    polys = [_uv_polyline(fg, curves[b], pts[b]) for b in ids]
+    if fg.kind == "cylinder":  # one branch of the angle for the whole loop
+        ref = polys[0][0, 0]
+        polys = [q + np.array([2 * np.pi * np.round((ref - q[0, 0]) / (2 * np.pi)), 0.0]) for q in polys]
+    pairs: set[tuple[int, int]] = set()
+    for i in range(len(ids)):
+        if _self_crosses(polys[i]):
+            pairs.add((ids[i], ids[i]))
+        for j in range(i + 1, len(ids)):
+            if _segments_cross(polys[i], polys[j]):
+                pairs.add((min(ids[i], ids[j]), max(ids[i], ids[j])))
+    return pairs
 
 
 def wire_crossings(
@@ -311,14 +343,15 @@ def wire_crossings(
     curves: list[CurveFit],
     cache: dict[bytes, Any] | None = None,
 ) -> set[tuple[int, int]]:
-    """Pairs of border ids whose curves cross in the parameter plane of a face they bound.
+    """Pairs of border ids whose curves cross in the parameter plane of a face they bound
+    (``(b, b)``: a curve that crosses itself there; :func:`face_crossings`).
 
     ``cache`` : each face's pairs by its frame and its curves (poles and knots), across calls.
     """
     out: set[tuple[int, int]] = set()
     xyz: dict[int, np.ndarray] = {}  # every border bounds two faces: evaluate it once
     for p, loop in enumerate(seg.loops):
-        if len(loop) < 2:
+        if not loop:
             continue
         fg = faces[p]
         ids = [b for b, _ in loop]
@@ -333,18 +366,10 @@ def wire_crossings(
             if key in cache:
                 out |= cache[key]
                 continue
-        pairs: set[tuple[int, int]] = set()
         for b in ids:
             if b not in xyz:
                 xyz[b] = curves[b](_CROSS_T)
-        polys = [_uv_polyline(fg, curves[b], xyz[b]) for b in ids]
-        if fg.kind == "cylinder":  # one branch of the angle for the whole loop
-            ref = polys[0][0, 0]
-            polys = [q + np.array([2 * np.pi * np.round((ref - q[0, 0]) / (2 * np.pi)), 0.0]) for q in polys]
-        for i in range(len(ids)):
-            for j in range(i + 1, len(ids)):
-                if _segments_cross(polys[i], polys[j]):
-                    pairs.add((min(ids[i], ids[j]), max(ids[i], ids[j])))
+        pairs = face_crossings(fg, ids, curves, xyz)
         if cache is not None:
             cache[key] = frozenset(pairs)
         out |= pairs

@@ -20,9 +20,12 @@ Geometry (numpy, :func:`fit_geometry`):
    At every corner the curves must leave in the angular order of their
    chains' first mesh edges: an end tangent that turns more than 40% of the
    way to a neighbouring chain is clamped at that limit. Curves that still
-   cross another border of a face (tested on polylines in the face's
-   parameter plane) are replaced by their chain (degree 1; on a cylinder
-   densified on the surface), which cannot cross.
+   cross another border of a face, or themselves (tested on polylines in the
+   face's parameter plane), are replaced by their chain (degree 1; on a
+   cylinder densified on the surface). Chains do not cross on the mesh, but
+   can in a free-form face's mean plane (steep or near-tangent boundaries);
+   such a face gets another projection direction, the least tilted one in
+   which its loop does not cross (:func:`_reframe_crossed`).
 3. Surfaces. Plane and cylinder patches keep their primitive (exact
    ``Geom_Plane`` / ``Geom_CylindricalSurface``). A free-form patch is a
    B-spline height field over its area-weighted mean plane (O, e1, e2, n):
@@ -65,6 +68,7 @@ from paramcad.brep.borders import (
     _project,
     _tangents_ok,
     _vertex_normals,
+    face_crossings,
     wire_crossings,
 )
 from paramcad.brep.bspline import (
@@ -224,11 +228,97 @@ def _frame_face(topo: MeshTopology, faces: np.ndarray) -> FaceGeometry:
     return FaceGeometry("bspline", c, e1, e2, n, -1)
 
 
+TILTS_DEG = (10.0, 20.0, 30.0, 40.0, 50.0)
+"""Tilts from the mean normal of the projection directions tried last for a face whose
+chains cross: on a 2,048-point hub cap the last invalid face (min cos 0.81 to its mean
+normal, two chains crossing where they leave a shared corner) lost its crossing at 35 deg,
+not along the analytic candidates."""
+
+
+def _loop_points(topo: MeshTopology, seg: Segmentation, p: int) -> np.ndarray:
+    """(k, 3) mesh vertices of patch p's boundary loop, in loop order."""
+    parts = [seg.borders[b].vertices[:-1] if fw else seg.borders[b].vertices[::-1][:-1] for b, fw in seg.loops[p]]
+    return topo.vertices[np.concatenate(parts)]
+
+
+def _frame_candidates(loop: np.ndarray, normals: np.ndarray, areas: np.ndarray, mean: np.ndarray,
+                      iterations: int = 30) -> list[np.ndarray]:
+    """Unit projection directions to try for a free-form patch whose chains cross over its
+    mean plane, the least tilted from the mean normal first: the boundary loop's Newell
+    normal (the direction of its largest projected area), the direction that maximises
+    the smallest cosine to the triangle normals (soft-min reweighting), the mean of each
+    with the mean normal (those on the mean's side), and 12 directions at each tilt of
+    ``TILTS_DEG`` from the mean normal.
+
+    loop : (k, 3) boundary loop vertices, mm; normals : (m, 3) unit triangle normals;
+    areas : (m,) mm^2; mean : (3,) unit mean normal.
+    """
+    newell = 0.5 * np.cross(loop, np.roll(loop, -1, axis=0)).sum(axis=0)
+    w = np.asarray(areas, dtype=np.float64).copy()
+    d = mean.copy()
+    for _ in range(iterations):
+        c = normals @ d
+        w = w * np.exp(-4.0 * (c - c.min()))
+        m = (normals * (w / w.sum())[:, None]).sum(axis=0)
+        if np.linalg.norm(m) < 1e-9:
+            break
+        d = m / np.linalg.norm(m)
+    out = []
+    for x in (newell, d):
+        for y in (x, x / max(np.linalg.norm(x), 1e-300) + mean):
+            n = np.linalg.norm(y)
+            if n > 1e-9 and (y / n) @ mean > 0.1:
+                out.append(y / n)
+    e1, e2 = orthonormal_frame(mean)  # then rings of tilts around the mean, smallest first
+    for tilt in np.radians(TILTS_DEG):
+        for az in np.radians(np.arange(0.0, 360.0, 30.0)):
+            out.append(np.cos(tilt) * mean + np.sin(tilt) * (np.cos(az) * e1 + np.sin(az) * e2))
+    return sorted(out, key=lambda n: -float(n @ mean))  # the least tilted first (stable)
+
+
+def _reframe_crossed(
+    topo: MeshTopology,
+    seg: Segmentation,
+    frames: list[FaceGeometry],
+    faces_of: list[np.ndarray],
+    bad: set[tuple[int, int]],
+    curves: list[CurveFit],
+    done: set[int],
+) -> bool:
+    """Give free-form faces where border curves still cross (all of them chains) another
+    projection direction (:func:`_frame_candidates`), the first in which their loop does
+    not cross; each face once (``done``). Returns whether a frame changed.
+
+    The mean-plane projection of a patch with steep triangles can fold its boundary at a
+    corner although no triangle faces away (a 2,048-point hub cap: the last invalid face,
+    90 triangles, a 3-vertex and a 2-vertex chain crossing in its mean plane)."""
+    crossed: set[int] = set()
+    for a, b in bad:
+        sides = {seg.borders[a].left, seg.borders[a].right} & {seg.borders[b].left, seg.borders[b].right}
+        crossed |= {int(q) for q in sides if frames[q].kind == "bspline" and q not in done}
+    changed = False
+    for q in sorted(crossed):
+        done.add(q)
+        ids = [b for b, _ in seg.loops[q]]
+        fr = frames[q]
+        if not face_crossings(fr, ids, curves):
+            continue
+        f = faces_of[q]
+        for n in _frame_candidates(_loop_points(topo, seg, q), topo.normals[f], topo.areas[f], fr.normal):
+            e1, e2 = orthonormal_frame(n)
+            cand = FaceGeometry("bspline", fr.origin, e1, e2, n, -1)
+            if not face_crossings(cand, ids, curves):
+                frames[q] = cand
+                changed = True
+                break
+    return changed
+
+
 def fit_geometry(
     topo: MeshTopology,
     seg: Segmentation,
     config: BRepConfig,
-    max_repairs: int = 4,
+    max_repairs: int = 6,
     edge_levels: dict[int, int] | None = None,
     cache: dict[bytes, Any] | None = None,
 ) -> Geometry:
@@ -321,6 +411,7 @@ def fit_geometry(
             # the crossing check below catches what the free curve gets wrong
             if cand[1] <= max(_curve_limit(models_of[b], config, int(level[b])), 1.5 * fits[b][1]):
                 fits[b] = cand
+    reframed: set[int] = set()
     for _ in range(max_repairs):
         bad = wire_crossings(seg, frames, [c for c, _ in fits], cache)
         if not bad:
@@ -330,8 +421,10 @@ def fit_geometry(
             for e in (a, b):
                 if level[e] < 2:
                     touched.add(e)
-        if not touched:
-            break
+        if not touched:  # chains that cross: the face's mean plane folds their projection
+            if not _reframe_crossed(topo, seg, frames, faces_of, bad, [c for c, _ in fits], reframed):
+                break
+            continue
         for e in touched:
             level[e] = 2
             fits[e] = border(e, 2)
@@ -398,7 +491,8 @@ def _fit_surfaces(
             continue
         bnd = np.vstack([_curve_samples(curves[b], lengths[b]) for b, _ in seg.loops[p]])
         faces = np.asarray(faces_of[p], dtype=np.int64)
-        key = hashlib.sha1(faces.tobytes() + np.ascontiguousarray(bnd).tobytes()).digest()
+        key = hashlib.sha1(faces.tobytes() + np.ascontiguousarray(bnd).tobytes()
+                           + np.ascontiguousarray(frames[p].normal, dtype=np.float64).tobytes()).digest()
         if cache is not None and key in cache:
             out.append(cache[key])
             continue
