@@ -261,7 +261,7 @@ def _folded_cap():
 def test_folded_patches_finds_a_cap_past_the_equator():
     """A cap of 120 deg folds over its mean plane, one of 80 deg does not (analytic oracle:
     the mean normal of a spherical cap is its axis; faces past 90 deg have cos < 0)."""
-    from paramcad.brep.segment import folded_patches
+    from paramcad.brep.folds import folded_patches
 
     topo, labels, polar = _folded_cap()
     assert folded_patches(topo, labels).tolist() == [0]
@@ -274,7 +274,8 @@ def test_unfold_cuts_a_fold_into_discs_facing_one_way():
     """_unfold cuts the folded cap into the pieces facing towards (polar < 90 deg) and away
     from its mean normal and locks them; refine_segmentation(unfold=...) then makes every
     piece a disc and none of them folds."""
-    from paramcad.brep.segment import Segmentation, _unfold, extract_borders, folded_patches, refine_segmentation
+    from paramcad.brep.folds import folded_patches
+    from paramcad.brep.segment import Segmentation, _unfold, extract_borders, refine_segmentation
 
     topo, labels, polar = _folded_cap()
     locked = np.zeros(len(labels), dtype=bool)

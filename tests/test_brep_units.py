@@ -529,7 +529,7 @@ def test_a_folded_invalid_face_is_cut_by_its_facing_sides(monkeypatch):
     replaced by the folded patches."""
     import paramcad.brep as B
     from paramcad.brep.mesh import mesh_topology
-    from paramcad.brep.segment import folded_patches
+    from paramcad.brep.folds import folded_patches
 
     v, f = _icosphere(3)
     v[0] *= 0.4  # a deep dimple: its 5 faces turn by more than 90 deg from their neighbours
@@ -575,7 +575,8 @@ def test_the_segmentation_cuts_folded_patches():
     also where the disc loop accepts every disc (the dimpled sphere above); without it
     the dimple's patch folds."""
     from paramcad.brep.mesh import mesh_topology
-    from paramcad.brep.segment import folded_patches, patch_is_disc, segment
+    from paramcad.brep.folds import folded_patches
+    from paramcad.brep.segment import patch_is_disc, segment
 
     v, f = _icosphere(3)
     v[0] *= 0.4

@@ -48,7 +48,8 @@ from paramcad.brep.config import DEFAULT_BREP_CONFIG, BRepConfig
 from paramcad.brep.assemble import BuiltSolid, build_solid
 from paramcad.brep.fit import Geometry, fit_geometry
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
-from paramcad.brep.segment import Segmentation, folded_patches, refine_segmentation, segment
+from paramcad.brep.folds import folded_patches
+from paramcad.brep.segment import Segmentation, refine_segmentation, segment
 from paramcad.errors import GeometryError
 
 log = logging.getLogger("paramcad.brep")
@@ -146,7 +147,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                 dissolve: np.ndarray | None = None, unfold: np.ndarray | None = None) -> Segmentation | None:
         """A refined segmentation, or None when no round is left or the count would pass the maximum
         (``repair``: splits of invalid faces, which the maximum does not block: a valid solid comes first;
-        ``dissolve``: invalid patches merged into a neighbour instead)."""
+        ``dissolve``: invalid patches merged into a neighbour instead; ``unfold``: invalid patches
+        that fold, cut by their facing sides)."""
         nonlocal rounds, repairs
         if repair and repairs >= config.repair_rounds:
             return None

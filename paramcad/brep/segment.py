@@ -36,7 +36,7 @@ Steps (:func:`segment`):
    pieces by :func:`paramcad.brep.discs.peel_discs` and locked against merges.
    Last, free-form patches that fold (a raw triangle facing away from the
    patch's mean normal) are cut into the pieces facing towards and away from
-   it, locked (:func:`_cut_folds`).
+   it, locked (:func:`_cut_folds`, :mod:`paramcad.brep.folds`).
 5. Borders (:func:`extract_borders`): corners are the vertices where three or
    more patches meet; a border is a chain of mesh edges between two corners
    with one patch on each side.
@@ -53,12 +53,13 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from paramcad.brep.analytic import analytic_regions, model_distance
 from paramcad.brep.config import BRepConfig
 from paramcad.brep.discs import half_edges, patch_is_disc, peel_discs
+from paramcad.brep.folds import area_normals, cut_by_side, folded_patches
 from paramcad.brep.mesh import MeshTopology
 from paramcad.errors import GeometryError
 from paramcad.primitives import Cylinder, Plane
 
 __all__ = ["Border", "Segmentation", "segment", "refine_segmentation", "extract_borders", "patch_is_disc",
-           "scale_normals", "gauss_map_areas", "folded_patches"]
+           "scale_normals", "gauss_map_areas"]
 
 
 @dataclass(frozen=True)
@@ -281,15 +282,9 @@ def _kmeans(
 # ------------------------------------------------------------ patch checks
 
 
-def _area_normals(topo: MeshTopology, labels: np.ndarray, p: int, normals: np.ndarray | None = None) -> np.ndarray:
-    """(p, 3) sum of area * normal over each patch's faces (``normals``: default the raw ones)."""
-    nrm = topo.normals if normals is None else normals
-    return np.stack([np.bincount(labels, weights=topo.areas * nrm[:, j], minlength=p) for j in range(3)], axis=1)
-
-
 def _normal_spread_ok(topo: MeshTopology, labels: np.ndarray, p: int, config: BRepConfig,
                       normals: np.ndarray) -> np.ndarray:
-    m = _area_normals(topo, labels, p, normals)
+    m = area_normals(topo, labels, p, normals)
     m /= np.maximum(np.linalg.norm(m, axis=1), 1e-300)[:, None]
     cos = np.einsum("ij,ij->i", normals, m[labels])
     worst = np.full(p, 1.0)
@@ -419,9 +414,10 @@ def _dissolve(
     too small to split in two).
 
     The neighbour is the first whose union with the patch is a disc that does not
-    fold (:func:`folded_patches`; a merge must not make the fold that
-    :func:`_unfold` cuts), in the order: free-form before analytic, unlocked before locked (a locked one may be
-    the other half of a repair split), then most shared edges; an analytic
+    fold (:func:`~paramcad.brep.folds.folded_patches`; a merge must not make the
+    fold that :func:`_unfold` cuts), in the order: free-form before analytic, unlocked
+    before locked (a locked one may be the other half of a repair split), then
+    most shared edges; an analytic
     neighbour of another primitive becomes free-form. The merged patch is locked
     (``locked`` is updated in place): in the noisy clusters of 4-10-triangle patches
     where such faces sit, the disc loop would split it again by its normal spread.
@@ -450,59 +446,15 @@ def _dissolve(
     return _relabel_with(labels, prim)
 
 
-def folded_patches(topo: MeshTopology, labels: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
-    """Free-form candidates among ``which`` (default all) that fold over their mean plane.
-
-    A patch folds where one of its triangles faces away from the patch's
-    area-weighted mean normal (raw normals, cos <= 0): no height field over the
-    mean plane covers it, and its border chains can cross in that plane.
-    Returns the folded patch ids (sorted).
-    """
-    p = int(labels.max()) + 1
-    m = _area_normals(topo, labels, p)
-    cos = np.einsum("ij,ij->i", topo.normals, m[labels])
-    flipped = np.bincount(labels, weights=cos <= 0, minlength=p) > 0
-    cand = np.arange(p) if which is None else np.asarray(which, dtype=np.int64)
-    return np.sort(cand[flipped[cand]])
-
-
 def _unfold(
-    topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, which: np.ndarray, locked: np.ndarray,
-    rounds: int = 8, coherence: float = 0.5,
+    topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, which: np.ndarray, locked: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Cut each patch in ``which`` into the connected pieces of its triangles that face
-    towards and away from its mean normal, and lock the pieces (``locked``, in place);
-    a piece that folds over its own mean plane is cut again (at most ``rounds`` times)
-    if its normals are coherent (``|sum a_i n_i| >= coherence * sum a_i``): a piece
-    without a clear mean normal (a band around a sphere) would shatter by the sign of a
-    noisy direction, and is left to the disc loop's splits.
-
-    The repair of faces that fold (:func:`folded_patches`): on the 2,048-point motor
-    can the last invalid face was a 64-triangle patch with 13 triangles facing away
-    (cos down to -0.72) whose border chains crossed in its mean plane; merging it into
-    a neighbour or splitting it by geodesic 2-means kept the fold inside one patch for
-    6 rounds. Locked pieces are neither merged nor smoothed away, however small.
-    """
-    which = np.asarray(which, dtype=np.int64)
-    for _ in range(rounds):
-        if not len(which):
-            break
-        p = len(prim)
-        m = _area_normals(topo, labels, p)
-        away = np.einsum("ij,ij->i", topo.normals, m[labels]) <= 0
-        sel = np.isin(labels, which)
-        locked[sel] = True
-        side = np.where(sel, 2 * labels + away, 2 * labels)  # a patch's two sides are two labels
-        comp = _components(topo, side)
-        labels = labels.copy()
-        labels[sel] = p + comp[sel]
-        prim = np.concatenate([prim, np.full(int(comp[sel].max(initial=-1)) + 1, -1, dtype=np.int64)])
-        labels, prim = _relabel_with(labels, prim)
-        pieces = np.unique(labels[sel])
-        m = _area_normals(topo, labels, len(prim))
-        coherent = np.linalg.norm(m, axis=1) >= coherence * np.bincount(labels, weights=topo.areas, minlength=len(prim))
-        which = folded_patches(topo, labels, pieces[coherent[pieces]])
-    return labels, prim
+    """:func:`paramcad.brep.folds.cut_by_side` on the patches ``which``; the pieces are
+    free-form and locked (``locked``, in place). Returns compact labels and primitives."""
+    cut = cut_by_side(topo, labels, which, locked)
+    ext = np.full(int(cut.max()) + 1, -1, dtype=np.int64)
+    ext[: len(prim)] = prim
+    return _relabel_with(cut, ext)
 
 
 def _smooth_borders(
