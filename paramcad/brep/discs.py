@@ -18,7 +18,7 @@ from scipy.sparse.csgraph import connected_components
 
 from paramcad.brep.mesh import MeshTopology
 
-__all__ = ["half_edges", "patch_stats", "patch_is_disc", "peel_discs"]
+__all__ = ["half_edges", "label_components", "patch_stats", "patch_is_disc", "peel_discs"]
 
 
 def half_edges(topo: MeshTopology, labels: np.ndarray) -> tuple[int, int, np.ndarray, np.ndarray,
@@ -30,6 +30,16 @@ def half_edges(topo: MeshTopology, labels: np.ndarray) -> tuple[int, int, np.nda
     b = topo.faces[:, [1, 2, 0]].reshape(-1)
     g = topo.twin_face.reshape(-1)
     return len(topo.vertices), int(labels.max()) + 1, a, b, g, labels[fi]
+
+
+def label_components(topo: MeshTopology, labels: np.ndarray) -> np.ndarray:
+    """(F,) component id of every face, over the edges between faces of one label."""
+    n = len(topo.faces)
+    f = np.repeat(np.arange(n), 3)
+    g = topo.twin_face.reshape(-1)
+    m = labels[f] == labels[g]
+    graph = coo_matrix((np.ones(int(m.sum())), (f[m], g[m])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
 
 
 def patch_stats(topo: MeshTopology, labels: np.ndarray) -> dict[str, np.ndarray]:

@@ -19,9 +19,8 @@ triangles that face towards and away from its mean normal.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
+from paramcad.brep.discs import label_components
 from paramcad.brep.mesh import MeshTopology
 
 __all__ = ["area_normals", "folded_patches", "cut_by_side"]
@@ -44,16 +43,6 @@ def folded_patches(topo: MeshTopology, labels: np.ndarray, which: np.ndarray | N
     flipped = np.bincount(labels, weights=cos <= 0, minlength=p) > 0
     cand = np.arange(p) if which is None else np.asarray(which, dtype=np.int64)
     return np.sort(cand[flipped[cand]])
-
-
-def _components(topo: MeshTopology, labels: np.ndarray) -> np.ndarray:
-    """(F,) component id of every face, over edges between faces of one label."""
-    n = len(topo.faces)
-    f = np.repeat(np.arange(n), 3)
-    g = topo.twin_face.reshape(-1)
-    m = labels[f] == labels[g]
-    graph = coo_matrix((np.ones(int(m.sum())), (f[m], g[m])), shape=(n, n))
-    return connected_components(graph, directed=False)[1]
 
 
 def cut_by_side(
@@ -84,7 +73,7 @@ def cut_by_side(
         away = np.einsum("ij,ij->i", topo.normals, area_normals(topo, labels, p)[labels]) <= 0
         sel = np.isin(labels, which)
         locked[sel] = True
-        comp = _components(topo, np.where(sel, 2 * labels + away, 2 * labels))  # two sides, two labels
+        comp = label_components(topo, np.where(sel, 2 * labels + away, 2 * labels))  # two sides, two labels
         labels[sel] = p + comp[sel]
         pieces = np.unique(labels[sel])
         q = int(labels.max()) + 1

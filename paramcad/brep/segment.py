@@ -48,11 +48,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import coo_matrix, csr_matrix
-from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.sparse.csgraph import dijkstra
 
 from paramcad.brep.analytic import analytic_regions, model_distance
 from paramcad.brep.config import BRepConfig
-from paramcad.brep.discs import half_edges, patch_is_disc, peel_discs
+from paramcad.brep.discs import half_edges, label_components, patch_is_disc, peel_discs
 from paramcad.brep.folds import area_normals, cut_by_side, folded_patches
 from paramcad.brep.mesh import MeshTopology
 from paramcad.errors import GeometryError
@@ -134,16 +134,6 @@ def _edge_weights(topo: MeshTopology, config: BRepConfig) -> tuple[np.ndarray, n
 
 def _graph(n: int, f: np.ndarray, g: np.ndarray, w: np.ndarray, mask: np.ndarray) -> csr_matrix:
     return coo_matrix((w[mask], (f[mask], g[mask])), shape=(n, n)).tocsr()
-
-
-def _components(topo: MeshTopology, labels: np.ndarray) -> np.ndarray:
-    """Component id of every face, components of same-label faces."""
-    n = len(topo.faces)
-    f = np.repeat(np.arange(n), 3)
-    g = topo.twin_face.reshape(-1)
-    m = labels[f] == labels[g]
-    graph = coo_matrix((np.ones(int(m.sum())), (f[m], g[m])), shape=(n, n))
-    return connected_components(graph, directed=False)[1]
 
 
 def _relabel(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -310,7 +300,7 @@ def _cylinder_span_ok(
 def _split_components(
     topo: MeshTopology, labels: np.ndarray, prim: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    comp = _components(topo, labels)
+    comp = label_components(topo, labels)
     new, old_comp = _relabel(comp)
     # the primitive of a component is that of any of its faces
     first_face = np.zeros(len(old_comp), dtype=np.int64)
@@ -799,7 +789,7 @@ def _segment(topo: MeshTopology, config: BRepConfig, analytic: bool, normals: np
     n = len(topo.faces)
     free = prim_region < 0
     key = np.where(free, -1, prim_region)
-    comp = _components(topo, np.where(free, -1, prim_region))
+    comp = label_components(topo, np.where(free, -1, prim_region))
     region_key = np.where(free, len(primitives) + comp, key)
     region, old = _relabel(region_key)
     kinds = np.where(old < len(primitives), old, -1)
