@@ -643,3 +643,45 @@ def test_frame_candidates_untangle_chains_that_cross_in_the_mean_plane():
     assert any(ok)
     assert not any(o for o, t in zip(ok, tilts) if t < 1e-6)  # the mean direction itself is no cure
     assert 0 < tilts[ok.index(True)] <= max(TILTS_DEG)
+
+
+def test_one_patch_that_cannot_be_fitted_does_not_stop_the_splits_of_the_others(monkeypatch):
+    """fit_brep's split rounds go on while the count of patches over the tolerance falls by
+    5 % a round, even when the worst bound stays (on a 2,048-point knob one 0.897 mm patch
+    stopped the splits of 550 others after one round). The bounds are planted: the patch
+    that holds face 0 stays at 1 mm, and the patches holding the first ``k`` of 30 fixed
+    faces are over the tolerance, ``k`` falling 30, 20, 10, 0 with the rounds."""
+    import paramcad.brep as B
+
+    v, f = _icosphere(3)
+    rng = np.random.default_rng(0)
+    watched = rng.choice(np.arange(1, len(f)), 30, replace=False)
+    real_fit = B.fit_geometry
+    rounds: list[int] = []
+
+    def planted(topo, seg, config, **kw):
+        geo = real_fit(topo, seg, config, **kw)
+        k = max(30 - 10 * len(rounds), 0)
+        over = set(seg.labels[watched[:k]].tolist())
+        rounds.append(len(over))
+        faces = [dataclasses.replace(fg, bound=0.5 if p in over else min(fg.bound, 0.01))
+                 for p, fg in enumerate(geo.faces)]
+        stuck = int(seg.labels[0])
+        faces[stuck] = dataclasses.replace(faces[stuck], bound=1.0)
+        return dataclasses.replace(geo, faces=tuple(faces))
+
+    real_refine = B._refine
+    split_rounds: list[int] = []  # splits for the bounds: they hold the stuck patch (bound 1 mm)
+
+    def spy_refine(topo, seg, patches, config, split_analytic=False, **kw):
+        if int(seg.labels[0]) in set(np.asarray(patches).tolist()):
+            split_rounds.append(len(patches))
+        return real_refine(topo, seg, patches, config, split_analytic, **kw)
+
+    monkeypatch.setattr(B, "fit_geometry", planted)
+    monkeypatch.setattr(B, "_refine", spy_refine)
+    monkeypatch.setattr(B, "_invalid_faces", lambda built: [])
+    fit_brep(v, f, dataclasses.replace(SMALL, max_rounds=3, max_patches=2000))
+    # the worst bound (1 mm) never fell: the old rule split for the bounds once
+    assert len(split_rounds) >= 2
+    assert split_rounds[0] > split_rounds[1]

@@ -137,7 +137,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     m2b = b2m = None
     n_exact = 0
     levels: dict[int, int] = {}  # border -> escalation level, for this segmentation
-    worst_prev = np.inf  # largest patch bound before the last split round
+    worst_prev, n_over_prev = np.inf, 1 << 62  # largest patch bound and patches over it before the last split round
     h_prev, n_miss_prev = np.inf, 1 << 62  # Hausdorff distance and faces over it before the last face split
     best: tuple[Any, ...] | None = None
     surface_cache: dict[bytes, Any] = {}  # border curves and patch surfaces by their inputs, across rounds
@@ -173,12 +173,14 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         worst = float(bounds[np.isfinite(bounds)].max(initial=0.0))
         log.info("round %d: %d patches, %d fitted over %.3g mm, worst bound %.3f mm (%.0f s so far)",
                  rounds, seg.n_patches, len(over), tol, worst, time.perf_counter() - t_start)
-        # a split round that did not lower the worst bound by 5 % is not repeated
-        # (noise, not shape, is what is left)
-        if len(over) and worst < 0.95 * worst_prev:
+        # a split round that lowered neither the worst bound nor the count of patches over the
+        # tolerance by 5 % is not repeated (noise, not shape, is what is left); the count alone
+        # counts too: one patch that cannot be split (2,048-point knob: 0.897 mm, 3 rounds)
+        # must not stop the splits of the 550 others
+        if len(over) and (worst < 0.95 * worst_prev or len(over) < 0.95 * n_over_prev):
             new = refined(over)
             if new is not None:
-                seg, levels, worst_prev = new, {}, worst
+                seg, levels, worst_prev, n_over_prev = new, {}, worst, len(over)
                 continue
         t = time.perf_counter()
         built = build_solid(seg, geo)

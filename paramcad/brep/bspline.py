@@ -79,26 +79,28 @@ def basis_matrix(t: np.ndarray, knots: np.ndarray, p: int, n: int) -> np.ndarray
 
     Parameters outside [knots[p], knots[n]] are clamped into it.
     """
-    t = np.clip(np.asarray(t, dtype=np.float64), knots[p], knots[n])
-    span = np.clip(np.searchsorted(knots, t, side="right") - 1, p, n - 1)
+    # np.minimum/np.maximum and one fancy-index store: this runs ~400,000 times a fit
+    # (2,048-point knob) on a few dozen parameters, where np.clip's and put_along_axis's
+    # overheads were a third of its time
+    t = np.minimum(np.maximum(np.asarray(t, dtype=np.float64), knots[p]), knots[n])
+    span = np.minimum(np.maximum(np.searchsorted(knots, t, side="right") - 1, p), n - 1)
     m = len(t)
-    nb = np.zeros((m, p + 1))
+    nb = np.empty((m, p + 1))
     nb[:, 0] = 1.0
-    left = np.zeros((m, p + 1))
-    right = np.zeros((m, p + 1))
+    left = np.empty((p + 1, m))
+    right = np.empty((p + 1, m))
     for j in range(1, p + 1):
-        left[:, j] = t - knots[span + 1 - j]
-        right[:, j] = knots[span + j] - t
+        left[j] = t - knots[span + 1 - j]
+        right[j] = knots[span + j] - t
         saved = np.zeros(m)
         for r in range(j):
-            den = right[:, r + 1] + left[:, j - r]
+            den = right[r + 1] + left[j - r]
             temp = nb[:, r] / np.where(den > 0, den, 1.0)
-            nb[:, r] = saved + right[:, r + 1] * temp
-            saved = left[:, j - r] * temp
+            nb[:, r] = saved + right[r + 1] * temp
+            saved = left[j - r] * temp
         nb[:, j] = saved
     out = np.zeros((m, n))
-    cols = span[:, None] - p + np.arange(p + 1)[None, :]
-    np.put_along_axis(out, cols, nb, axis=1)
+    out[np.arange(m)[:, None], span[:, None] - p + np.arange(p + 1)] = nb
     return out
 
 
