@@ -8,7 +8,7 @@ Pipeline of paper section II.D, one module per sub-stage::
     densify.py    sparse clouds: disc points on local quadrics up to 16,384 (ours)
     poisson.py    screened Poisson (adobe-lagrange), largest component, small holes
     handles.py    cut and cap small handles (tunnels through thin walls; ours)
-    smoothing.py  Taubin / volume-constrained Laplacian, 20 x 0.3
+    smoothing.py  Taubin (100 x 0.3) / volume-constrained Laplacian (paper: 20 x 0.3)
     snap.py       planar / cylindrical regions onto their primitives (ours, opt-in)
     optimise.py   Formulas 12-15 by gradient descent in torch (when targets given)
     checks.py     watertight + manifold (trimesh process=False, manifold3d),

@@ -8,7 +8,7 @@ sub-stage          setting                      paper value
 outliers           density < mu - 2 sigma       ``n_sigma = 2`` (on LOG density)
 poisson            octree depth                 ``depth = 12``
 poisson            weight balance               ``point_weight = 0.001``
-smoothing          Laplacian iterations, coef.  ``iterations = 20``, ``lamb = 0.3``
+smoothing          Laplacian iterations, coef.  ``lamb = 0.3`` (iterations: 20 Laplacian, ours 100 Taubin)
 optimise           alpha, beta (Formula 12)     0.6, 0.4
 optimise           lambda1, lambda2 (Formula 15) 0.5, 0.3
 optimise           step, iterations             1e-4, 500
@@ -117,7 +117,7 @@ class HandleConfig:
 class SmoothingConfig:
     """Laplacian-type smoothing, :mod:`paramcad.reconstruct.smoothing`."""
 
-    iterations: int = 20          # paper
+    iterations: int = 100         # ours (paper: 20 Laplacian steps); Taubin needs more, see smoothing.py
     lamb: float = 0.3             # paper ("smoothing coefficient")
     method: str = "taubin"        # ours: "taubin" (no shrinkage) or "laplacian" (volume-rescaled)
     pass_band: float = 0.05       # ours: Taubin k_PB = 1/lamb - 1/nu

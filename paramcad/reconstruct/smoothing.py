@@ -21,6 +21,17 @@ and watertightness, are untouched):
 Why Taubin is the default: on our test meshes it changed the volume least and
 moved the surface least from the truth (table in ``docs/reconstruct.md``).
 
+Iterations (ours: 100 Taubin steps; the paper's 20 are Laplacian steps, each of
+which smooths far more than a Taubin pair). What 20 Taubin steps leave on a
+2,048-point Poisson mesh is triangle-scale roughness, and the B-Rep, held to
+0.05 mm of the mesh, has to follow it. Measured on 14 parts (2 per family,
+seeds 4000-4001, 2,048 points, one Poisson mesh each, smoothed from 0): 20 -> 100
+steps changed the mean distance mesh -> truth by -2.3 to +0 %, truth -> mesh by
++0 to +3.3 %, the volume by -0.2 to -1.6 %, and lowered the Gauss-map area
+(what the segmentation's patch budget and normal-spread test read) by 8-12 %.
+On the B-Rep of three kept meshes the patches over 0.05 mm fell by 14-46 %
+(``docs/benchmarks.md``, session 12).
+
 Guard (ours): umbrella smoothing can fold a sliver triangle of the Poisson mesh
 through its neighbours (seen once in three seeds on the 2 mm shell at 25,000
 points: 5 intersecting face pairs after Taubin, none before). :func:`untangle`
