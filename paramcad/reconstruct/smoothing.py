@@ -26,9 +26,9 @@ which smooths far more than a Taubin pair). What 20 Taubin steps leave on a
 2,048-point Poisson mesh is triangle-scale roughness, and the B-Rep, held to
 0.05 mm of the mesh, has to follow it. Measured on 14 parts (2 per family,
 seeds 4000-4001, 2,048 points, one Poisson mesh each, smoothed from 0): 20 -> 100
-steps changed the mean distance mesh -> truth by -2.3 to +0 %, truth -> mesh by
-+0 to +3.3 %, the volume by -0.2 to -1.6 %, and lowered the Gauss-map area
-(what the segmentation's patch budget and normal-spread test read) by 8-12 %.
+steps changed the mean distance mesh -> truth by -2.8 to 0 %, truth -> mesh by
++0.2 to +3.3 %, the volume by -0.02 to -1.6 %, and lowered the Gauss-map area
+(what the segmentation's patch budget and normal-spread test read) by 8-13 %.
 On the B-Rep of three kept meshes the patches over 0.05 mm fell by 14-46 %
 (``docs/benchmarks.md``, session 12).
 
