@@ -29,8 +29,8 @@ seeds 4000-4001, 2,048 points, one Poisson mesh each, smoothed from 0): 20 -> 10
 steps changed the mean distance mesh -> truth by -2.8 to 0 %, truth -> mesh by
 +0.2 to +3.3 %, the volume by -0.02 to -1.6 %, and lowered the Gauss-map area
 (what the segmentation's patch budget and normal-spread test read) by 8-13 %.
-On the B-Rep of three kept meshes the patches over 0.05 mm fell by 14-46 %
-(``docs/benchmarks.md``, session 12).
+On the B-Rep of two kept meshes, 100 more steps cut the faces over 0.05 mm by
+31 % (knob) and 14 % (mounting bracket) (``docs/benchmarks.md``, session 12).
 
 Guard (ours): umbrella smoothing can fold a sliver triangle of the Poisson mesh
 through its neighbours (seen once in three seeds on the 2 mm shell at 25,000
