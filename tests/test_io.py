@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from paramcad.errors import FileFormatError
-from paramcad.io import atomic_path, read_step, step_schema, write_json_atomic, write_step
+from paramcad.io import atomic_path, read_step, step_schema, step_uncertainty, write_json_atomic, write_step
 
 build123d = pytest.importorskip("build123d")
 
@@ -51,6 +51,58 @@ def test_step_is_ap242_and_round_trips(tmp_path, solid):
     assert abs(_volume(back.shape) - v0) / v0 < 1e-6
     assert abs(_area(back.shape) - a0) / a0 < 1e-6
     assert [p.name for p in tmp_path.iterdir()] == ["part.step"]  # no temp file left
+
+
+@pytest.mark.parametrize("uncertainty", [0.01, 1e-4])
+def test_the_file_states_the_uncertainty_it_was_written_at(tmp_path, solid, uncertainty):
+    path = write_step(solid, tmp_path / "part.step", uncertainty=uncertainty)
+    assert step_uncertainty(path) == pytest.approx(uncertainty, rel=1e-9)
+    v0 = _volume(solid.wrapped)
+    assert abs(_volume(read_step(path).shape) - v0) / v0 < 1e-6
+
+
+@pytest.mark.parametrize("bad", [0.0, -1e-3, float("nan"), float("inf")])
+def test_a_bad_uncertainty_is_refused_before_anything_is_written(tmp_path, solid, bad):
+    with pytest.raises(ValueError, match="uncertainty"):
+        write_step(solid, tmp_path / "part.step", uncertainty=bad)
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_next_uncertainty_is_tried_when_the_file_reads_back_invalid(tmp_path, solid, monkeypatch, caplog):
+    """A file that reads back invalid is written again at the next of STEP_UNCERTAINTIES."""
+    import paramcad.io.step as step
+
+    real = step._reads_back_valid
+    assert real(write_step(solid, tmp_path / "real.step", verify=False))  # the real check passes a valid file
+    seen: list[float] = []
+
+    def first_fails(path):
+        seen.append(step_uncertainty(path))
+        return len(seen) > 1 and real(path)
+
+    monkeypatch.setattr(step, "_reads_back_valid", first_fails)
+    path = write_step(solid, tmp_path / "part.step", name="p", metadata=META)
+    assert len(seen) == 2 and step_uncertainty(path) == pytest.approx(step.STEP_UNCERTAINTIES[1])
+    assert seen[0] != pytest.approx(seen[1])
+    assert read_step(path).metadata == META
+    # none reads back valid: the file is written at OCCT's own choice, and a warning says so
+    monkeypatch.setattr(step, "_reads_back_valid", lambda path: False)
+    with caplog.at_level("WARNING", logger="paramcad.io"):
+        path = write_step(solid, tmp_path / "none.step")
+    assert step_uncertainty(path) == pytest.approx(seen[0]) and "every uncertainty" in caplog.text
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["none.step", "part.step", "real.step"]
+
+
+def test_no_read_back_without_verify_or_with_a_given_uncertainty(tmp_path, solid, monkeypatch):
+    import paramcad.io.step as step
+
+    def never(path):
+        raise AssertionError("read back")
+
+    monkeypatch.setattr(step, "_reads_back_valid", never)
+    write_step(solid, tmp_path / "a.step", verify=False)
+    write_step(solid, tmp_path / "b.step", uncertainty=0.02)
+    assert step_uncertainty(tmp_path / "b.step") == pytest.approx(0.02)
 
 
 def test_second_reader_gmsh_opens_the_file(tmp_path, solid):

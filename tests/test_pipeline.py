@@ -364,7 +364,7 @@ def _rec(fam, n, **kw):
 def test_summary_shares_and_table():
     from paramcad.benchmarks.reconstruct import markdown, summarise
 
-    ok = dict(watertight=True, valid_solid=True, gmsh_ok=True, n_patches=120, hausdorff=0.04, hausdorff_ok=True,
+    ok = dict(watertight=True, valid_solid=True, gmsh_ok=True, step_valid=True, n_patches=120, hausdorff=0.04, hausdorff_ok=True,
               to_truth={"mean": 0.1, "max": 0.5}, floor_chamfer=1.0, seconds={"mesh": 2.0, "brep": 6.0},
               normal_sign_ok=0.9, mesh_genus=0.0, mesh_to_truth={"mean": 0.2, "max": 0.9},
               truth_to_mesh={"mean": 0.3, "max": 1.2}, mesh_faces=5000, mesh_genus_poisson=4.0, true_genus=1)
@@ -380,9 +380,10 @@ def test_summary_shares_and_table():
     assert a["truth_mesh_mean"] == 0.3 and a["mesh_faces"] == 5000
     every = rows[("all", 2048)]
     assert every["parts"] == 4 and every["valid_solid"] == 0.5 and every["failures"] == "mesh 1, timeout 1"
+    assert every["step_valid"] == 0.5 and a["step_valid"] == pytest.approx(2 / 3)
     assert rows[("all", 25000)]["parts"] == 1
     table = markdown(summarise(recs))
-    assert table.count("\n") == 2 + len(rows) and "| a | 2048 | 3 | 67% | 67% | 33% |" in table
+    assert table.count("\n") == 2 + len(rows) and "| a | 2048 | 3 | 67% | 67% | 33% | 67% | 67% |" in table
     assert "| 5000 | 0.200 / 0.300 |" in table and "| 4.0 / 0.0 / 1.0 |" in table
 
 

@@ -18,7 +18,9 @@ solid (BRepCheck valid, one solid, closed, no free edges), Hausdorff(B-Rep,
 mesh) <= 0.05 mm, patch counts, the one-sided distance from the B-Rep to the
 family's true surface (samples on the B-Rep tessellation -> exact distance to
 a fine tessellation of the ground truth) beside the Chamfer sampling floor at
-that size (:func:`paramcad.metrics.sampling_floor_mesh`), whether gmsh (a
+that size (:func:`paramcad.metrics.sampling_floor_mesh`), whether the STEP
+file reads back (OCCT's reader) as one BRepCheck-valid closed solid, and at
+which length uncertainty it was written, whether gmsh (a
 second STEP reader with its own OCCT) imports the written STEP as a volume,
 and seconds per stage. ``--mesh-only`` stops after the mesh stage (its cases
 are stored apart, with a ``-mesh`` suffix).
@@ -142,7 +144,8 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     """
     from paramcad.brep import fit_brep
     from paramcad.errors import GeometryError, PointCloudError
-    from paramcad.io.step import read_step, write_step
+    from paramcad.brep.check import topology_status
+    from paramcad.io.step import read_step, step_uncertainty, write_step
     from paramcad.metrics import sampling_floor_mesh
     from paramcad.reconstruct import reconstruct_mesh
     from paramcad.sampling import sample_surface, tessellate
@@ -210,7 +213,11 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     step = Path(out_dir) / "step" / f"{family}-{seed:04d}-{n_points}.step"
     write_step(brep.solid, step, name=f"{family}-{seed:04d}", metadata={"family": family, "seed": seed,
                                                                          "points": n_points})
-    rec["step_reads_back"] = read_step(step).metadata.get("seed") == seed
+    back = read_step(step)
+    rec["step_reads_back"] = back.metadata.get("seed") == seed
+    valid_b, n_solids_b, _, n_free_b, closed_b = topology_status(back.shape)
+    rec["step_valid"] = bool(valid_b and closed_b and n_solids_b == 1 and n_free_b == 0)
+    rec["step_uncertainty"] = step_uncertainty(step)
     rec["gmsh_ok"] = gmsh_imports_volume(step)
     sec["step"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -351,6 +358,7 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "family": fam, "points": n, "parts": len(recs),
             "watertight": _share(recs, "watertight"), "valid_solid": _share(recs, "valid_solid"),
             "hausdorff_ok": _share(recs, "hausdorff_ok"), "gmsh_ok": _share(recs, "gmsh_ok"),
+            "step_valid": _share(recs, "step_valid"),
             "patches_median": _median(r["n_patches"] for r in done),
             "patches_max": max((r["n_patches"] for r in done), default=float("nan")),
             "hausdorff_median": _median(r.get("hausdorff") for r in done),
@@ -379,15 +387,16 @@ def _f(x: Any, fmt: str) -> str:
 def markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     """The results table (Markdown)."""
     head = ("| family | points | parts | watertight | valid closed solid | Hausdorff ≤ 0.05 | gmsh import | "
+            "STEP read back valid | "
             "patches median / max | Hausdorff median mm | B-Rep→truth mean / max mm (median) | "
             "Chamfer floor mm | normal signs right (median) | genus: Poisson / mesh / true (median) | mesh faces (median) | "
             "mesh→truth / truth→mesh mean mm (median) | s mesh / B-Rep / total (median) | failed at |")
-    lines = [head, "|" + "---|" * 17]
+    lines = [head, "|" + "---|" * 18]
     for r in rows:
         pct = lambda k: _f(100 * r[k], ".0f") + "%"  # noqa: E731
         lines.append(
             f"| {r['family']} | {r['points']} | {r['parts']} | {pct('watertight')} | {pct('valid_solid')} | "
-            f"{pct('hausdorff_ok')} | {pct('gmsh_ok')} | {_f(r['patches_median'], '.0f')} / "
+            f"{pct('hausdorff_ok')} | {pct('gmsh_ok')} | {pct('step_valid')} | {_f(r['patches_median'], '.0f')} / "
             f"{_f(r['patches_max'], '.0f')} | {_f(r['hausdorff_median'], '.3f')} | "
             f"{_f(r['to_truth_mean'], '.3f')} / {_f(r['to_truth_max'], '.3f')} | {_f(r['floor_chamfer'], '.2f')} | "
             f"{_f(r['normals_ok'], '.3f')} | {_f(r.get('genus_poisson_median'), '.1f')} / {_f(r['genus_median'], '.1f')} / "

@@ -3,7 +3,7 @@
 from paramcad.io.atomic import atomic_path, write_bytes_atomic, write_json_atomic, write_text_atomic
 from paramcad.io.clouds import read_point_cloud, read_point_cloud_normals, write_point_cloud
 from paramcad.io.meshes import read_mesh, write_mesh
-from paramcad.io.step import StepPart, read_step, step_schema, write_step
+from paramcad.io.step import StepPart, read_step, step_schema, step_uncertainty, write_step
 
 __all__ = [
     "StepPart",
@@ -13,6 +13,7 @@ __all__ = [
     "read_point_cloud_normals",
     "read_step",
     "step_schema",
+    "step_uncertainty",
     "write_bytes_atomic",
     "write_json_atomic",
     "write_mesh",

@@ -11,6 +11,7 @@ it is silently reset to AP214IS (../shared/notes/dependencies.md).
 from __future__ import annotations
 
 import json
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,11 +20,21 @@ from typing import Any, Mapping
 from paramcad.errors import FileFormatError, GeometryError
 from paramcad.io.atomic import atomic_path
 
-__all__ = ["StepPart", "write_step", "read_step", "step_schema"]
+log = logging.getLogger("paramcad.io")
+
+__all__ = ["StepPart", "STEP_UNCERTAINTIES", "write_step", "read_step", "step_schema", "step_uncertainty"]
 
 AP242_HEADER = "AP242_MANAGED_MODEL_BASED_3D_ENGINEERING_MIM_LF"
 KEYS_KEY = "paramcad:keys"  # JSON list of the metadata keys, so they can be enumerated on read
 FLOATS_KEY = "paramcad:floats"  # JSON {key: repr(value)}: STEP writes reals with ~12 digits, this is exact
+# The length uncertainties (mm) tried in turn; None is OCCT's own choice (the shape's average
+# tolerance, rounded: 0.05 or 0.1 mm on the 2,048-point benchmark parts). A reader heals the
+# shape at the file's uncertainty (edges shorter than it degenerate, pcurves further than it
+# from their 3D curve are projected again), and which value a tolerant solid survives is
+# erratic: of 14 benchmark files (sessions 11, 12) OCCT's choice read back valid for 12, 0.01 mm
+# for 12 others (the radome it broke reads back valid at 0.01 mm, a hub cap it kept breaks);
+# docs/benchmarks.md, session 13.
+STEP_UNCERTAINTIES: tuple[float | None, ...] = (None, 0.01, 1e-3)
 
 
 @dataclass(frozen=True)
@@ -87,34 +98,59 @@ def _new_document() -> Any:
     return doc
 
 
-def write_step(solid: Any, path: str | Path, name: str = "part", metadata: Mapping[str, Any] | None = None) -> Path:
+def write_step(solid: Any, path: str | Path, name: str = "part", metadata: Mapping[str, Any] | None = None,
+               uncertainty: float | None = None, verify: bool = True) -> Path:
     """Write ``solid`` as STEP AP242 with ``metadata`` stored as named data.
 
     Numbers are stored as reals (plus their exact repr, STEP keeps ~12
     digits), integers as integers, booleans with a ``bool:`` marker, everything
     else as JSON strings, so ``read_step`` returns the same values. Surfaces of
     revolution are written as B-splines (see ``_revolutions_as_bsplines``).
+
+    uncertainty : the file's length uncertainty (mm), the precision a reader
+        heals the shape at; None tries ``STEP_UNCERTAINTIES`` in turn.
+    verify : read a file that holds a solid back with OCCT's reader and keep
+        the first uncertainty whose solid reads back BRepCheck-valid (with
+        ``uncertainty=None``; a warning is logged and the first is kept when
+        none does). With ``verify=False`` or a given uncertainty, one write.
     The write is atomic.
     """
-    from OCP.IFSelect import IFSelect_RetDone
-    from OCP.Interface import Interface_Static
-    from OCP.STEPCAFControl import STEPCAFControl_Writer
-    from OCP.STEPControl import STEPControl_AsIs
-    from OCP.TCollection import TCollection_AsciiString, TCollection_ExtendedString
-    from OCP.TDataStd import TDataStd_Name, TDataStd_NamedData
-    from OCP.XCAFDoc import XCAFDoc_DocumentTool
-
+    if uncertainty is not None and not (isinstance(uncertainty, (int, float)) and math.isfinite(uncertainty)
+                                        and uncertainty > 0):
+        raise ValueError(f"write_step: uncertainty must be a finite length > 0 mm, got {uncertainty!r}")
     _quiet_occ()
     shape = _to_shape(solid)
     if shape is None or shape.IsNull():
         raise GeometryError("write_step: the shape is empty")
     shape = _revolutions_as_bsplines(shape)
+    doc = _document(shape, name, dict(metadata or {}))
+    target = Path(path)
+    tries = (uncertainty,) if uncertainty is not None else STEP_UNCERTAINTIES if verify else (None,)
+    check = verify and uncertainty is None and len(tries) > 1 and _has_solid(shape)
+    with atomic_path(target, suffix=".step") as tmp:
+        for u in tries:
+            _write_document(doc, name, tmp, target, u)
+            if not check or _reads_back_valid(tmp):
+                break
+            log.info("write_step: %s read back invalid at uncertainty %s", target.name, u or "OCCT's")
+        else:
+            log.warning("write_step: %s reads back invalid at every uncertainty tried (%s); written at the first",
+                        target.name, ", ".join(str(u or "OCCT's") for u in tries))
+            _write_document(doc, name, tmp, target, tries[0])
+    return target
+
+
+def _document(shape: Any, name: str, metadata: dict[str, Any]) -> Any:
+    """An XDE document holding ``shape`` with its name and ``metadata`` as named data."""
+    from OCP.TCollection import TCollection_ExtendedString
+    from OCP.TDataStd import TDataStd_Name, TDataStd_NamedData
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool
+
     doc = _new_document()
     tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
     label = tool.AddShape(shape, False)
     TDataStd_Name.Set_s(label, TCollection_ExtendedString(name))
     data = TDataStd_NamedData.Set_s(label)
-    metadata = dict(metadata or {})
     data.SetString(TCollection_ExtendedString(KEYS_KEY), TCollection_ExtendedString(json.dumps(list(metadata))))
     exact = {str(k): repr(float(v)) for k, v in metadata.items()
              if isinstance(v, float) and not isinstance(v, bool) and math.isfinite(v)}
@@ -129,21 +165,50 @@ def write_step(solid: Any, path: str | Path, name: str = "part", metadata: Mappi
             data.SetReal(k, float(value))
         else:
             data.SetString(k, TCollection_ExtendedString("json:" + json.dumps(value, sort_keys=True)))
+    return doc
+
+
+def _write_document(doc: Any, name: str, tmp: Path, target: Path, uncertainty: float | None) -> None:
+    """One STEP write of ``doc`` to ``tmp`` (AP242 checked), at ``uncertainty`` mm (None: OCCT's)."""
+    from OCP.IFSelect import IFSelect_RetDone
+    from OCP.Interface import Interface_Static
+    from OCP.STEPCAFControl import STEPCAFControl_Writer
+    from OCP.STEPControl import STEPControl_AsIs
+
     writer = STEPCAFControl_Writer()
     writer.SetNameMode(True)
     writer.SetMetadataMode(True)
+    if uncertainty is None:  # SetTolerance is a session setting: undo an earlier one
+        writer.ChangeWriter().UnsetTolerance()
+    else:
+        writer.ChangeWriter().SetTolerance(float(uncertainty))
     Interface_Static.SetCVal_s("write.step.schema", "AP242DIS")
     Interface_Static.SetCVal_s("write.step.product.name", name)
     if not writer.Transfer(doc, STEPControl_AsIs):
         raise GeometryError(f"write_step: STEP transfer of {name!r} failed")
-    target = Path(path)
-    with atomic_path(target, suffix=".step") as tmp:
-        if writer.Write(str(tmp)) != IFSelect_RetDone:
-            raise OSError(f"write_step: could not write {target}")
-        head = tmp.read_text(errors="replace")[:4000]
-        if AP242_HEADER not in head:
-            raise GeometryError(f"write_step: header of {target} does not name AP242")
-    return target
+    if writer.Write(str(tmp)) != IFSelect_RetDone:
+        raise OSError(f"write_step: could not write {target}")
+    head = tmp.read_text(errors="replace")[:4000]
+    if AP242_HEADER not in head:
+        raise GeometryError(f"write_step: header of {target} does not name AP242")
+
+
+def _has_solid(shape: Any) -> bool:
+    from OCP.TopAbs import TopAbs_SOLID
+    from OCP.TopExp import TopExp_Explorer
+
+    return TopExp_Explorer(shape, TopAbs_SOLID).More()
+
+
+def _reads_back_valid(path: Path) -> bool:
+    """True when OCCT's STEP reader returns a BRepCheck-valid shape with a solid from ``path``."""
+    from OCP.BRepCheck import BRepCheck_Analyzer
+
+    try:
+        shape = read_step(path).shape
+    except FileFormatError:
+        return False
+    return bool(BRepCheck_Analyzer(shape).IsValid())
 
 
 def step_schema(path: str | Path) -> str:
@@ -153,6 +218,17 @@ def step_schema(path: str | Path) -> str:
     if start < 0:
         raise FileFormatError(f"{path}: no FILE_SCHEMA in the header")
     return text[start: text.find(";", start)].split("'")[1].split()[0]
+
+
+def step_uncertainty(path: str | Path) -> float:
+    """The length uncertainty (mm) a STEP file states (its first UNCERTAINTY_MEASURE_WITH_UNIT)."""
+    import re
+
+    text = Path(path).read_text(errors="replace")
+    m = re.search(r"UNCERTAINTY_MEASURE_WITH_UNIT\s*\(\s*LENGTH_MEASURE\s*\(\s*([-+0-9.eE]+)", text)
+    if m is None:
+        raise FileFormatError(f"{path}: no length uncertainty in the file")
+    return float(m.group(1))
 
 
 def read_step(path: str | Path) -> StepPart:
@@ -173,6 +249,9 @@ def read_step(path: str | Path) -> StepPart:
         raise FileFormatError(f"{p}: not a STEP file (no ISO-10303-21 header)")
     _quiet_occ()
     reader = STEPCAFControl_Reader()
+    from OCP.Interface import Interface_Static
+
+    Interface_Static.SetIVal_s("read.precision.mode", 0)  # heal at the file's own uncertainty
     reader.SetNameMode(True)
     reader.SetMetaMode(True)
     if reader.ReadFile(str(p)) != IFSelect_RetDone:
