@@ -321,6 +321,52 @@ def test_small_sphere_end_to_end():
     assert rep.met, rep.summary()
 
 
+def test_step_round_trip_of_a_valid_solid_and_patches_at_triangle_centroids():
+    from paramcad.brep.mesh import mesh_topology
+    from paramcad.brep.roundtrip import patches_at, step_round_trip
+
+    v, f = _icosphere(4)
+    r = fit_brep(v, f, SMALL)
+    assert r.report.step_valid is True and r.report.met
+    rt = step_round_trip(r.solid)
+    assert rt.valid and rt.uncertainty is None and rt.broken_centroids.shape == (0, 3)  # OCCT's own choice
+    topo = mesh_topology(v, f)
+    pick = np.array([0, len(f) // 2, len(f) - 1])
+    labels = r.segmentation.labels
+    assert np.array_equal(patches_at(v[f[pick]].mean(axis=1) * 1.001, topo, labels), np.unique(labels[pick]))
+    assert patches_at(np.zeros((0, 3)), topo, labels).size == 0
+
+
+def test_a_face_that_breaks_read_back_from_step_takes_a_repair_round(monkeypatch):
+    """The best solid goes through STEP; the patch whose face breaks there is repaired, and a solid
+    that survives is preferred; one that never does is reported (step_valid False, not met)."""
+    import sys
+
+    from paramcad.brep.roundtrip import RoundTrip
+
+    brep = sys.modules["paramcad.brep"]  # the package: ``paramcad.brep.segment`` etc. are names in it
+    v, f = _icosphere(4)
+    plain = fit_brep(v, f, SMALL).report
+    sent = []
+    spot = v[f[0]].mean(axis=0)
+
+    def first_breaks(solid):
+        sent.append(solid)
+        return RoundTrip(len(sent) > 1, None, np.zeros((0, 3)) if len(sent) > 1 else spot[None])
+
+    monkeypatch.setattr(brep, "step_round_trip", first_breaks)
+    r = fit_brep(v, f, SMALL)
+    assert len(sent) == 2 and sent[0] is not sent[1] and r.solid is sent[1]
+    assert r.report.step_valid is True and r.report.rounds == plain.rounds + 1
+    assert r.report.n_patches != plain.n_patches  # the patch at ``spot`` was split or merged
+    monkeypatch.setattr(brep, "step_round_trip", lambda solid: RoundTrip(False, None, spot[None]))
+    rep = fit_brep(v, f, SMALL).report
+    assert rep.step_valid is False and not rep.met and rep.valid
+    assert rep.rounds >= plain.rounds + SMALL.repair_rounds  # every repair tried, then the best kept
+    off = fit_brep(v, f, dataclasses.replace(SMALL, step_check=False)).report
+    assert off.step_valid is None and off.met
+
+
 def test_solid_with_an_internal_void_gets_two_shells():
     pytest.importorskip("gmsh")
     import build123d as bd

@@ -19,10 +19,13 @@ Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
                 (and at most ``repair_rounds`` more to split invalid faces, or
                 merge into a neighbour those too small to split or lying
                 mostly on faces an earlier repair touched),
-                and only while each round lowers the worst patch bound, and
-                each check the Hausdorff distance, by 5 %;
-                the best solid of the rounds is returned (valid first, then
-                the smaller Hausdorff distance).
+                and only while each round lowers the worst patch bound (or the
+                count of patches over it), and each check the Hausdorff
+                distance, by 5 %; the best solid goes through a STEP file and
+                OCCT's reader (``roundtrip``), and faces that break there take
+                a repair round too; the best solid of the rounds is returned
+                (valid first, then read back valid, then the smaller Hausdorff
+                distance).
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ from paramcad.brep.assemble import BuiltSolid, build_solid
 from paramcad.brep.fit import Geometry, fit_geometry
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
 from paramcad.brep.folds import folded_patches
+from paramcad.brep.roundtrip import RoundTrip, patches_at, step_round_trip
 from paramcad.brep.segment import Segmentation, refine_segmentation, segment
 from paramcad.errors import GeometryError
 
@@ -142,6 +146,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     best: tuple[Any, ...] | None = None
     surface_cache: dict[bytes, Any] = {}  # border curves and patch surfaces by their inputs, across rounds
     repaired = np.zeros(len(f), dtype=bool)  # faces of the patches an earlier round found invalid
+    round_trip: tuple[BuiltSolid, RoundTrip] | None = None  # the last solid sent through STEP, and what came back
 
     def refined(patches: np.ndarray, split_analytic: bool = False, repair: bool = False,
                 dissolve: np.ndarray | None = None, unfold: np.ndarray | None = None) -> Segmentation | None:
@@ -162,6 +167,27 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             return None
         rounds += 1
         repairs += int(repair)
+        return new
+
+    def repaired_segmentation(bad: np.ndarray, why: str) -> Segmentation | None:
+        """The repair of the patches ``bad`` of ``seg`` (faces BRepCheck rejects, in memory or read back
+        from STEP): cut if they fold, merged into a neighbour if too small to split or recurring, else split."""
+        n_f = np.bincount(seg.labels, minlength=seg.n_patches)
+        log.info("round %d: %d %s faces: %s", rounds, len(bad), why, ", ".join(
+            f"patch {p} ({seg.kind(p)}, {n_f[p]} triangles, {len(seg.loops[p])} borders)" for p in bad[:8]))
+        # merged whole into a neighbour: patches too small to split, and those that lie
+        # mostly on faces an earlier repair touched (motor can, 2,048 points: a 7-triangle
+        # face merged into its neighbour, whose split gave a 7-triangle invalid face again,
+        # for 3 rounds); so a region that stays invalid grows instead of splitting again
+        # patches that fold over their mean plane are cut into the pieces facing towards
+        # and away from it: neither a merge nor a split by 2-means removes a fold
+        fold = folded_patches(topo, seg.labels, bad[seg.patch_primitive[bad] < 0])
+        recurring = np.bincount(seg.labels, weights=repaired, minlength=seg.n_patches)[bad] >= 0.5 * n_f[bad]
+        merge = np.setdiff1d(bad[(n_f[bad] < 2 * config.min_patch_faces) | recurring], fold)
+        repaired[np.isin(seg.labels, bad)] = True
+        new = refined(bad, split_analytic=True, repair=True, dissolve=merge, unfold=fold)
+        if new is not None:
+            repaired[np.isin(new.labels, np.unique(new.labels[np.isin(seg.labels, merge)]))] = True  # hosts
         return new
 
     while True:
@@ -187,23 +213,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         bad_faces = _invalid_faces(built)
         sec["assemble"] += time.perf_counter() - t
         if bad_faces:
-            n_f = np.bincount(seg.labels, minlength=seg.n_patches)
-            log.info("round %d: %d invalid faces: %s", rounds, len(bad_faces), ", ".join(
-                f"patch {p} ({seg.kind(p)}, {n_f[p]} triangles, {len(seg.loops[p])} borders)" for p in bad_faces[:8]))
-            # merged whole into a neighbour: patches too small to split, and those that lie
-            # mostly on faces an earlier repair touched (motor can, 2,048 points: a 7-triangle
-            # face merged into its neighbour, whose split gave a 7-triangle invalid face again,
-            # for 3 rounds); so a region that stays invalid grows instead of splitting again
-            bad = np.array(bad_faces)
-            # patches that fold over their mean plane are cut into the pieces facing towards
-            # and away from it: neither a merge nor a split by 2-means removes a fold
-            fold = folded_patches(topo, seg.labels, bad[seg.patch_primitive[bad] < 0])
-            recurring = np.bincount(seg.labels, weights=repaired, minlength=seg.n_patches)[bad] >= 0.5 * n_f[bad]
-            merge = np.setdiff1d(bad[(n_f[bad] < 2 * config.min_patch_faces) | recurring], fold)
-            repaired[np.isin(seg.labels, bad)] = True
-            new = refined(bad, split_analytic=True, repair=True, dissolve=merge, unfold=fold)
+            new = repaired_segmentation(np.array(bad_faces), "invalid")
             if new is not None:
-                repaired[np.isin(new.labels, np.unique(new.labels[np.isin(seg.labels, merge)]))] = True  # hosts
                 seg, levels = new, {}
                 continue
         t = time.perf_counter()
@@ -215,9 +226,10 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         log.info("round %d: solid %s, Hausdorff %.3f mm, %d faces over %.3g mm", rounds,
                  "valid" if not bad_faces else f"with {len(bad_faces)} invalid faces",
                  float(max(d_m2b.max(), d_b2m.max())), int((np.maximum(per_m2b, per_b2m) > tol).sum()), tol)
-        # the best solid so far (valid first, then the smaller Hausdorff distance): a split
-        # round can make one new patch worse than all before (knob: 0.056 -> 0.144 mm)
-        key = (not bad_faces, -float(max(d_m2b.max(), d_b2m.max())))
+        # the best solid so far (valid first, then not found broken by a STEP round trip, then the
+        # smaller Hausdorff distance): a split round can make one new patch worse than all before
+        # (knob: 0.056 -> 0.144 mm)
+        key = (not bad_faces, True, -float(max(d_m2b.max(), d_b2m.max())))
         if best is None or key > best[0]:
             best = (key, seg, geo, built, m2b, b2m, n_exact, per_edge)
         # faces over the tolerance whose own bound was fine: split / make free-form, unless
@@ -244,8 +256,26 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             for b in edges:
                 levels[b] = levels.get(b, 0) + 1
             continue
+        # the best solid through a STEP file and OCCT's reader: the faces that break there are
+        # repaired like invalid ones (the best solid stays, ranked below every one that survives)
+        if config.step_check and best[0][1] and (round_trip is None or round_trip[0] is not best[3]):
+            t = time.perf_counter()
+            rt = step_round_trip(best[3].solid)
+            sec["check"] += time.perf_counter() - t
+            round_trip = (best[3], rt)
+            log.info("round %d: the best solid %s", rounds, "reads back valid from STEP" if rt.valid else
+                     f"reads back from STEP with {len(rt.broken_centroids)} invalid faces at every uncertainty")
+            if not rt.valid:
+                best = ((best[0][0], False, best[0][2]),) + best[1:]
+                if best[0][0]:
+                    seg = best[1]
+                    new = repaired_segmentation(patches_at(rt.broken_centroids, topo, seg.labels), "read-back invalid")
+                    if new is not None:
+                        seg, levels = new, {}
+                        continue
         break
     assert best is not None
+    step_valid = round_trip[1].valid if round_trip is not None and round_trip[0] is best[3] else None
     _, seg, geo, built, m2b, b2m, n_exact, per_edge = best
     t = time.perf_counter()
     valid, n_solids, n_shells, n_free, closed = topology_status(built.solid)
@@ -280,6 +310,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         max_edge_tolerance=built.max_edge_tolerance,
         patches_over_tolerance=int((per > tol).sum()),
         edges_over_tolerance=edges_over,
+        step_valid=step_valid,
         tolerance=tol,
         size_tolerance=config.size_tolerance,
         seconds=StageSeconds(

@@ -84,9 +84,12 @@ class BRepReport:
     and B-Rep and their relative errors (B-Rep / mesh - 1). Distances: both
     directions (:class:`DeviationStats`), the two-sided Hausdorff distance,
     the largest edge tolerance (3D curve vs. pcurves), the numbers of patches
-    (own samples, both ways) and of edges (curve samples) over the tolerance. ``met`` is True when the solid is
-    valid and closed, both relative errors are within ``size_tolerance`` and
-    the Hausdorff distance is within ``tolerance``.
+    (own samples, both ways) and of edges (curve samples) over the tolerance.
+    ``step_valid``: the solid read back from a STEP file by OCCT's reader is
+    BRepCheck-valid (None: not checked, ``BRepConfig.step_check`` off).
+    ``met`` is True when the solid is
+    valid and closed (and not found invalid read back from STEP), both relative errors are within
+    ``size_tolerance`` and the Hausdorff distance is within ``tolerance``.
     """
 
     n_patches: int
@@ -113,6 +116,7 @@ class BRepReport:
     max_edge_tolerance: float
     patches_over_tolerance: int
     edges_over_tolerance: int
+    step_valid: bool | None
     tolerance: float
     size_tolerance: float
     seconds: StageSeconds
@@ -129,6 +133,7 @@ class BRepReport:
             and self.closed
             and self.n_solids == 1
             and self.n_free_edges == 0
+            and self.step_valid is not False
             and abs(self.volume_error) <= self.size_tolerance
             and abs(self.area_error) <= self.size_tolerance
             and self.hausdorff <= self.tolerance
@@ -143,7 +148,7 @@ class BRepReport:
             f"{100 * self.area_error:+.3f}%; mesh->B-Rep max {self.mesh_to_brep.max:.4f} mean "
             f"{self.mesh_to_brep.mean:.4f} mm, B-Rep->mesh max {self.brep_to_mesh.max:.4f} mean "
             f"{self.brep_to_mesh.mean:.4f} mm; Hausdorff {self.hausdorff:.4f} mm (target "
-            f"{self.tolerance:g}); edge tolerance <= {self.max_edge_tolerance:.4f} mm; {self.rounds} rounds; "
+            f"{self.tolerance:g}); STEP read back valid={self.step_valid}; edge tolerance <= {self.max_edge_tolerance:.4f} mm; {self.rounds} rounds; "
             f"seconds: segment {s.segment:.2f}, fit {s.fit:.2f}, assemble {s.assemble:.2f}, "
             f"check {s.check:.2f}, total {s.total:.2f}"
         )

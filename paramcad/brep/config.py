@@ -81,6 +81,8 @@ class BRepConfig:
         triangles and then became valid); on a motor can 6 left 1.
     check_samples : about this many points are sampled on the B-Rep faces for
         the B-Rep -> mesh distance.
+    step_check : send the best solid through a STEP file and OCCT's reader
+        (:mod:`paramcad.brep.roundtrip`); faces that break there take a repair round.
     seed : RANSAC seed (the result is deterministic for a given seed).
     """
 
@@ -117,6 +119,7 @@ class BRepConfig:
     max_rounds: int = 4
     repair_rounds: int = 6
     check_samples: int = 40_000
+    step_check: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
