@@ -61,7 +61,7 @@ def test_the_file_states_the_uncertainty_it_was_written_at(tmp_path, solid, unce
     assert abs(_volume(read_step(path).shape) - v0) / v0 < 1e-6
 
 
-@pytest.mark.parametrize("bad", [0.0, -1e-3, float("nan"), float("inf")])
+@pytest.mark.parametrize("bad", [0.0, -1e-3, float("nan"), float("inf"), True, "0.01"])
 def test_a_bad_uncertainty_is_refused_before_anything_is_written(tmp_path, solid, bad):
     with pytest.raises(ValueError, match="uncertainty"):
         write_step(solid, tmp_path / "part.step", uncertainty=bad)

@@ -115,8 +115,8 @@ def write_step(solid: Any, path: str | Path, name: str = "part", metadata: Mappi
         none does). With ``verify=False`` or a given uncertainty, one write.
     The write is atomic.
     """
-    if uncertainty is not None and not (isinstance(uncertainty, (int, float)) and math.isfinite(uncertainty)
-                                        and uncertainty > 0):
+    if uncertainty is not None and not (isinstance(uncertainty, (int, float)) and not isinstance(uncertainty, bool)
+                                        and math.isfinite(uncertainty) and uncertainty > 0):
         raise ValueError(f"write_step: uncertainty must be a finite length > 0 mm, got {uncertainty!r}")
     _quiet_occ()
     shape = _to_shape(solid)
