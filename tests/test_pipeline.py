@@ -451,14 +451,18 @@ def test_mesh_export_names_must_match_the_format(tmp_path):
 
 
 def test_a_crash_keeps_the_stages_that_finished(tmp_path, monkeypatch):
+    import logging
+
     import paramcad.benchmarks.reconstruct as bench
     from paramcad.io.atomic import write_json_atomic
 
     def crashing(family, seed, n, out, given, partial=None, mesh_only=False, densify=True):
         write_json_atomic(partial, {**_rec(family, n, watertight=True, mesh_genus=3.0), "running": "brep"})
+        logging.getLogger("paramcad.brep").info("round 3: 2 invalid faces")
         raise RuntimeError("tessellation failed")
 
     monkeypatch.setattr(bench, "run_case", crashing)
     rec = bench.run_with_limit(bench._child, ("a", 1, 2048, str(tmp_path), False), tmp_path / "c.json", 20.0)
     assert rec["stage_failed"] == "crash" and "tessellation failed" in rec["error"]
     assert rec["watertight"] is True and rec["mesh_genus"] == 3.0 and "running" not in rec
+    assert "paramcad.brep round 3: 2 invalid faces" in (tmp_path / "c.log").read_text()  # the stages' log

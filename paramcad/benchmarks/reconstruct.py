@@ -22,13 +22,16 @@ that size (:func:`paramcad.metrics.sampling_floor_mesh`), whether the STEP
 file reads back (OCCT's reader) as one BRepCheck-valid closed solid, and at
 which length uncertainty it was written, whether gmsh (a
 second STEP reader with its own OCCT) imports the written STEP as a volume,
-and seconds per stage. ``--mesh-only`` stops after the mesh stage (its cases
+and seconds per stage. Each case leaves its record (``cases/NAME.json``) and
+the stages' INFO log (``cases/NAME.log``: rounds, repairs, STEP round trips).
+``--mesh-only`` stops after the mesh stage (its cases
 are stored apart, with a ``-mesh`` suffix).
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import multiprocessing as mp
 import time
@@ -235,6 +238,12 @@ def _child(args: tuple, path: str) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from paramcad.io.atomic import write_json_atomic
 
+    # the stages' INFO log (rounds, repairs, STEP round trips) beside the record: NAME.log
+    handler = logging.FileHandler(str(Path(path).with_suffix(".log")), mode="w")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
+    logger = logging.getLogger("paramcad")
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
     try:
         flags = dict(zip(("mesh_only", "densify"), args[5:]))
         rec = run_case(*args[:5], partial=path + ".partial", **flags)
@@ -249,6 +258,7 @@ def _child(args: tuple, path: str) -> None:
             rec.pop("running", None)
         rec.update(stage_failed="crash", error=f"{type(exc).__name__}: {exc}"[:300],
                    trace=traceback.format_exc()[-2000:])
+    handler.close()
     write_json_atomic(path, rec)
 
 
