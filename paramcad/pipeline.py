@@ -99,10 +99,18 @@ class ReconstructedPart:
         return meta
 
     def export_step(self, path: str | Path, metadata: Mapping[str, Any] | None = None) -> Path:
-        """Write STEP AP242 (atomic) with :meth:`metadata` as named data; returns the path."""
+        """Write STEP AP242 (atomic) with :meth:`metadata` as named data; returns the path.
+
+        Where the fit already sent this solid through STEP and it read back valid
+        (``fit_report.step_valid``), the file is written once at that uncertainty;
+        otherwise :func:`paramcad.io.step.write_step` reads it back and tries the others.
+        """
         from paramcad.io.step import write_step
 
-        return write_step(self.solid, path, name=self.name, metadata=self.metadata(metadata))
+        rep = self.fit_report
+        known = rep.step_valid is True and not rep.step_healed  # the round trip was of this very solid
+        return write_step(self.solid, path, name=self.name, metadata=self.metadata(metadata),
+                          uncertainty=rep.step_uncertainty if known else None, verify=not known)
 
     def _export_mesh(self, path: str | Path, suffix: str) -> Path:
         from paramcad.errors import FileFormatError

@@ -367,6 +367,54 @@ def test_a_face_that_breaks_read_back_from_step_takes_a_repair_round(monkeypatch
     assert off.step_valid is None and off.met
 
 
+def _built_of(r):
+    from OCP.BRep import BRep_Tool
+
+    from paramcad.brep.assemble import BuiltSolid
+
+    return BuiltSolid(r.solid, r.faces, tuple(BRep_Tool.Surface_s(f) for f in r.faces), (), 0.0, np.zeros(0))
+
+
+def test_healed_solid_matches_the_read_back_faces_to_the_patches_or_gives_none():
+    from paramcad.brep.check import volume_area
+    from paramcad.brep.roundtrip import healed_solid, step_round_trip
+
+    v, f = _icosphere(4)
+    r = fit_brep(v, f, SMALL)
+    rt = step_round_trip(r.solid)
+    assert rt.valid and rt.solid is not None and rt.solid is not r.solid
+    h = healed_solid(_built_of(r), rt.solid)
+    assert h is not None and h.solid is rt.solid and len(h.faces) == len(r.faces) == r.report.n_patches
+    assert len(h.edges) == r.report.n_edges and h.max_edge_tolerance == pytest.approx(h.edge_tolerances.max())
+    # the reader rebuilds pcurves of border curves off their surface (test_brep: -1.2e-4 in area)
+    assert volume_area(h.solid) == pytest.approx(volume_area(r.solid), rel=2e-4)
+    reordered = dataclasses.replace(_built_of(r), faces=r.faces[1:] + r.faces[:1])
+    assert healed_solid(reordered, rt.solid) is None  # face 0 is not patch 0's any more: no guess
+    assert healed_solid(dataclasses.replace(_built_of(r), faces=r.faces[:-1]), rt.solid) is None
+
+
+def test_a_solid_invalid_in_memory_that_reads_back_valid_is_returned_healed(monkeypatch):
+    """fit_brep returns (and measures) the read-back solid when its own is invalid and the
+    STEP file's is valid; where the faces do not match, the fitted solid stays."""
+    import sys
+
+    from paramcad.brep.check import topology_status
+
+    brep = sys.modules["paramcad.brep"]
+    v, f = _icosphere(4)
+    monkeypatch.setattr(brep, "_invalid_faces", lambda built: [0])  # every round "finds" face 0 invalid
+    r = fit_brep(v, f, SMALL)
+    rep = r.report
+    assert rep.step_healed and rep.step_valid is True and "healed" in rep.summary()
+    assert rep.valid and rep.closed and rep.n_solids == 1 and rep.n_free_edges == 0
+    assert topology_status(r.solid)[0]  # the returned solid itself is BRepCheck-valid
+    assert r.faces[0] is not None and len(r.faces) == rep.n_patches
+    assert rep.hausdorff < 0.5 and abs(rep.volume_error) < 0.005
+    monkeypatch.setattr(brep, "healed_solid", lambda built, solid: None)
+    kept = fit_brep(v, f, SMALL).report
+    assert not kept.step_healed and kept.step_valid is True
+
+
 def test_solid_with_an_internal_void_gets_two_shells():
     pytest.importorskip("gmsh")
     import build123d as bd

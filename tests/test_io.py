@@ -72,25 +72,50 @@ def test_the_next_uncertainty_is_tried_when_the_file_reads_back_invalid(tmp_path
     """A file that reads back invalid is written again at the next of STEP_UNCERTAINTIES."""
     import paramcad.io.step as step
 
-    real = step._reads_back_valid
-    assert real(write_step(solid, tmp_path / "real.step", verify=False))  # the real check passes a valid file
+    real = step._read_back
+    shape, ok = real(write_step(solid, tmp_path / "real.step", verify=False))
+    assert ok and shape is not None  # the real check passes a valid file
     seen: list[float] = []
 
     def first_fails(path):
         seen.append(step_uncertainty(path))
-        return len(seen) > 1 and real(path)
+        return real(path) if len(seen) > 1 else (None, False)
 
-    monkeypatch.setattr(step, "_reads_back_valid", first_fails)
+    monkeypatch.setattr(step, "_read_back", first_fails)
     path = write_step(solid, tmp_path / "part.step", name="p", metadata=META)
     assert len(seen) == 2 and step_uncertainty(path) == pytest.approx(step.STEP_UNCERTAINTIES[1])
     assert seen[0] != pytest.approx(seen[1])
     assert read_step(path).metadata == META
     # none reads back valid: the file is written at OCCT's own choice, and a warning says so
-    monkeypatch.setattr(step, "_reads_back_valid", lambda path: False)
+    monkeypatch.setattr(step, "_read_back", lambda path: (None, False))
     with caplog.at_level("WARNING", logger="paramcad.io"):
         path = write_step(solid, tmp_path / "none.step")
     assert step_uncertainty(path) == pytest.approx(seen[0]) and "every uncertainty" in caplog.text
     assert sorted(p.name for p in tmp_path.iterdir()) == ["none.step", "part.step", "real.step"]
+
+
+def test_write_until_valid_returns_every_read_back_and_stops_at_the_valid_one(tmp_path, solid, monkeypatch):
+    import paramcad.io.step as step
+    from paramcad.io.step import write_until_valid
+
+    path = tmp_path / "s.step"
+    written: list[float | None] = []
+
+    def write(u):
+        written.append(u)
+        write_step(solid, path, uncertainty=u, verify=False)
+
+    tries = write_until_valid(write, path, (None, 0.02, 0.005))
+    assert written == [None] and len(tries) == 1 and tries[0].valid and tries[0].uncertainty is None
+    assert _volume(tries[0].shape) == pytest.approx(_volume(solid.wrapped), rel=1e-6)
+    real = step._read_back
+    monkeypatch.setattr(step, "_read_back", lambda p: real(p) if step_uncertainty(p) == pytest.approx(0.005) else (None, False))
+    written.clear()
+    tries = write_until_valid(write, path, (None, 0.02, 0.005))
+    assert written == [None, 0.02, 0.005] and [t.valid for t in tries] == [False, False, True]
+    assert step_uncertainty(path) == pytest.approx(0.005)  # the file is the last one written
+    monkeypatch.setattr(step, "_read_back", lambda p: (None, False))
+    assert not any(t.valid for t in write_until_valid(write, path, (0.02, 0.005)))
 
 
 def test_no_read_back_without_verify_or_with_a_given_uncertainty(tmp_path, solid, monkeypatch):
@@ -99,7 +124,7 @@ def test_no_read_back_without_verify_or_with_a_given_uncertainty(tmp_path, solid
     def never(path):
         raise AssertionError("read back")
 
-    monkeypatch.setattr(step, "_reads_back_valid", never)
+    monkeypatch.setattr(step, "_read_back", never)
     write_step(solid, tmp_path / "a.step", verify=False)
     write_step(solid, tmp_path / "b.step", uncertainty=0.02)
     assert step_uncertainty(tmp_path / "b.step") == pytest.approx(0.02)

@@ -140,6 +140,36 @@ def _check_step_round_trip(part: ReconstructedPart, path) -> None:
     assert _gmsh_volumes(path) == 1  # a second, independent reader
 
 
+def test_export_writes_once_at_the_uncertainty_the_fit_found_valid(tmp_path, monkeypatch):
+    """fit_brep already read this solid back valid: export_step writes once, at that uncertainty;
+    a healed solid (or one not checked) is verified by write_step as usual."""
+    import dataclasses
+
+    import paramcad.io.step as step
+    from paramcad.brep.check import topology_status
+
+    part = _block_part(30.0, 20.0, 8.0, 0.3)
+    rep = part.fit_report
+    assert rep.step_valid is True and not rep.step_healed
+    real = step._read_back
+
+    def never(path):
+        raise AssertionError("read back")
+
+    monkeypatch.setattr(step, "_read_back", never)
+    path = part.export_step(tmp_path / "once.step")
+    if rep.step_uncertainty is not None:
+        assert step.step_uncertainty(path) == pytest.approx(rep.step_uncertainty)
+    seen = []
+    monkeypatch.setattr(step, "_read_back", lambda p: seen.append(p) or real(p))
+    healed = dataclasses.replace(part, brep=dataclasses.replace(part.brep, report=dataclasses.replace(
+        rep, step_healed=True)))
+    healed.export_step(tmp_path / "verified.step")
+    assert len(seen) == 1
+    monkeypatch.setattr(step, "_read_back", real)
+    assert topology_status(step.read_step(path).shape)[0]
+
+
 @settings(max_examples=2, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(dx=st.sampled_from([30.0, 42.0, 55.0]), dy=st.sampled_from([20.0, 27.0]),
        dz=st.sampled_from([8.0, 15.0]), hole=st.sampled_from([0.3, 0.5]))
@@ -370,7 +400,7 @@ def test_summary_shares_and_table():
               truth_to_mesh={"mean": 0.3, "max": 1.2}, mesh_faces=5000, mesh_genus_poisson=4.0, true_genus=1)
     recs = [_rec("a", 2048, **ok), _rec("a", 2048, stage_failed="mesh", seconds={"mesh": 1.0}),
             _rec("a", 2048, **{**ok, "hausdorff": 0.2, "hausdorff_ok": False, "n_patches": 300}),
-            _rec("b", 2048, stage_failed="timeout"), _rec("a", 25000, **ok)]
+            _rec("b", 2048, stage_failed="timeout"), _rec("a", 25000, **ok, step_healed=True)]
     rows = {(r["family"], r["points"]): r for r in summarise(recs)}
     a = rows[("a", 2048)]
     assert a["parts"] == 3 and a["watertight"] == pytest.approx(2 / 3) and a["hausdorff_ok"] == pytest.approx(1 / 3)
@@ -385,6 +415,8 @@ def test_summary_shares_and_table():
     table = markdown(summarise(recs))
     assert table.count("\n") == 2 + len(rows) and "| a | 2048 | 3 | 67% | 67% | 33% | 67% | 67% |" in table
     assert "| 5000 | 0.200 / 0.300 |" in table and "| 4.0 / 0.0 / 1.0 |" in table
+    assert rows[("a", 2048)]["step_healed"] == 0 and rows[("all", 25000)]["step_healed"] == 1
+    assert "| a | 25000 | 1 | 100% | 100% (1 healed) | 100% |" in table  # a solid OCCT's reader healed
 
 
 def test_mesh_only_case_measures_both_directions_and_stops(tmp_path):

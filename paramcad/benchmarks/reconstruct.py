@@ -14,7 +14,8 @@ of the Poisson mesh, of the final mesh (after small handles are cut) and of the
 true part, the mesh's face count and its distances to the
 true surface both ways (mesh -> truth: how far the mesh strays; truth -> mesh:
 what it misses, e.g. a torn thin wall), watertight (the reconstruct stage's checks all pass), valid closed
-solid (BRepCheck valid, one solid, closed, no free edges), Hausdorff(B-Rep,
+solid (BRepCheck valid, one solid, closed, no free edges; "n healed": of those, the
+solids invalid in memory that fit_brep returned as OCCT's STEP reader healed them), Hausdorff(B-Rep,
 mesh) <= 0.05 mm, patch counts, the one-sided distance from the B-Rep to the
 family's true surface (samples on the B-Rep tessellation -> exact distance to
 a fine tessellation of the ground truth) beside the Chamfer sampling floor at
@@ -211,11 +212,14 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
                hausdorff=float(r.hausdorff), hausdorff_ok=bool(r.hausdorff <= r.tolerance), met=bool(r.met),
                n_patches=r.n_patches, n_planes=r.n_planes, n_cylinders=r.n_cylinders, n_bspline=r.n_bspline,
                volume_error=float(r.volume_error), area_error=float(r.area_error), rounds=r.rounds,
+               step_healed=bool(r.step_healed),
                brep_stages={k: float(getattr(r.seconds, k)) for k in ("segment", "fit", "assemble", "check")})
     t = time.perf_counter()
     step = Path(out_dir) / "step" / f"{family}-{seed:04d}-{n_points}.step"
+    known = r.step_valid is True and not r.step_healed  # fit_brep's round trip was of this solid
     write_step(brep.solid, step, name=f"{family}-{seed:04d}", metadata={"family": family, "seed": seed,
-                                                                         "points": n_points})
+                                                                         "points": n_points},
+               uncertainty=r.step_uncertainty if known else None, verify=not known)
     back = read_step(step)
     rec["step_reads_back"] = back.metadata.get("seed") == seed
     valid_b, n_solids_b, _, n_free_b, closed_b = topology_status(back.shape)
@@ -369,6 +373,7 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "watertight": _share(recs, "watertight"), "valid_solid": _share(recs, "valid_solid"),
             "hausdorff_ok": _share(recs, "hausdorff_ok"), "gmsh_ok": _share(recs, "gmsh_ok"),
             "step_valid": _share(recs, "step_valid"),
+            "step_healed": sum(bool(r.get("step_healed")) for r in recs),
             "patches_median": _median(r["n_patches"] for r in done),
             "patches_max": max((r["n_patches"] for r in done), default=float("nan")),
             "hausdorff_median": _median(r.get("hausdorff") for r in done),
@@ -405,7 +410,8 @@ def markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     for r in rows:
         pct = lambda k: _f(100 * r[k], ".0f") + "%"  # noqa: E731
         lines.append(
-            f"| {r['family']} | {r['points']} | {r['parts']} | {pct('watertight')} | {pct('valid_solid')} | "
+            f"| {r['family']} | {r['points']} | {r['parts']} | {pct('watertight')} | {pct('valid_solid')}"
+            f"{f' ({healed} healed)' if (healed := r.get('step_healed')) else ''} | "
             f"{pct('hausdorff_ok')} | {pct('gmsh_ok')} | {pct('step_valid')} | {_f(r['patches_median'], '.0f')} / "
             f"{_f(r['patches_max'], '.0f')} | {_f(r['hausdorff_median'], '.3f')} | "
             f"{_f(r['to_truth_mean'], '.3f')} / {_f(r['to_truth_max'], '.3f')} | {_f(r['floor_chamfer'], '.2f')} | "

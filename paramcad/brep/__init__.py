@@ -25,7 +25,8 @@ Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
                 OCCT's reader (``roundtrip``), and faces that break there take
                 a repair round too; the best solid of the rounds is returned
                 (valid first, then read back valid, then the smaller Hausdorff
-                distance).
+                distance); where it is invalid in memory but reads back valid,
+                the read-back (healed) solid is returned and measured instead.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ from paramcad.brep.assemble import BuiltSolid, build_solid
 from paramcad.brep.fit import Geometry, fit_geometry
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
 from paramcad.brep.folds import folded_patches
-from paramcad.brep.roundtrip import RoundTrip, patches_at, step_round_trip
+from paramcad.brep.roundtrip import RoundTrip, healed_solid, patches_at, step_round_trip
 from paramcad.brep.segment import Segmentation, refine_segmentation, segment
 from paramcad.errors import GeometryError
 
@@ -275,9 +276,25 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                         continue
         break
     assert best is not None
-    step_valid = round_trip[1].valid if round_trip is not None and round_trip[0] is best[3] else None
-    _, seg, geo, built, m2b, b2m, n_exact, per_edge = best
+    rt_best = round_trip[1] if round_trip is not None and round_trip[0] is best[3] else None
+    step_valid = None if rt_best is None else rt_best.valid
+    (valid_in_memory, _, _), seg, geo, built, m2b, b2m, n_exact, per_edge = best
     t = time.perf_counter()
+    healed = None
+    if not valid_in_memory and rt_best is not None and rt_best.solid is not None:
+        # invalid in memory, valid once OCCT's reader has healed the file: return what the file holds
+        # (2,048-point device shell and bracket, session 13); its surfaces are the fitted ones, so the
+        # mesh -> B-Rep distances stand, and its faces and edges are measured again
+        healed = healed_solid(built, rt_best.solid)
+        if healed is None:
+            log.info("the read-back solid's faces do not match the patches: the fitted solid is kept")
+        else:
+            built = healed
+            areas = np.bincount(seg.labels, weights=topo.areas, minlength=seg.n_patches)
+            d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples)
+            b2m = (d_b2m, per_b2m)
+            log.info("the fitted solid is invalid in memory and valid read back from STEP: the read-back "
+                     "solid is returned (Hausdorff %.3f mm)", float(max(m2b[0].max(), d_b2m.max())))
     valid, n_solids, n_shells, n_free, closed = topology_status(built.solid)
     vol_b, area_b = volume_area(built.solid)
     vol_m, area_m = mesh_volume_area(topo.vertices, topo.faces)
@@ -311,6 +328,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         patches_over_tolerance=int((per > tol).sum()),
         edges_over_tolerance=edges_over,
         step_valid=step_valid,
+        step_uncertainty=None if rt_best is None else rt_best.uncertainty,
+        step_healed=healed is not None,
         tolerance=tol,
         size_tolerance=config.size_tolerance,
         seconds=StageSeconds(

@@ -86,7 +86,10 @@ class BRepReport:
     the largest edge tolerance (3D curve vs. pcurves), the numbers of patches
     (own samples, both ways) and of edges (curve samples) over the tolerance.
     ``step_valid``: the solid read back from a STEP file by OCCT's reader is
-    BRepCheck-valid (None: not checked, ``BRepConfig.step_check`` off).
+    BRepCheck-valid (None: not checked, ``BRepConfig.step_check`` off);
+    ``step_uncertainty``: the file's length uncertainty (mm) at which it did (None: OCCT's
+    own choice, or not valid); ``step_healed``: the fitted solid was invalid in memory and
+    the solid returned (and measured here) is the valid one OCCT's reader healed from the file.
     ``met`` is True when the solid is
     valid and closed (and not found invalid read back from STEP), both relative errors are within
     ``size_tolerance`` and the Hausdorff distance is within ``tolerance``.
@@ -121,6 +124,8 @@ class BRepReport:
     size_tolerance: float
     seconds: StageSeconds
     histogram_edges: tuple[float, ...] = field(default=HISTOGRAM_EDGES)
+    step_uncertainty: float | None = None
+    step_healed: bool = False
 
     @property
     def n_analytic(self) -> int:
@@ -148,7 +153,7 @@ class BRepReport:
             f"{100 * self.area_error:+.3f}%; mesh->B-Rep max {self.mesh_to_brep.max:.4f} mean "
             f"{self.mesh_to_brep.mean:.4f} mm, B-Rep->mesh max {self.brep_to_mesh.max:.4f} mean "
             f"{self.brep_to_mesh.mean:.4f} mm; Hausdorff {self.hausdorff:.4f} mm (target "
-            f"{self.tolerance:g}); STEP read back valid={self.step_valid}; edge tolerance <= {self.max_edge_tolerance:.4f} mm; {self.rounds} rounds; "
+            f"{self.tolerance:g}); STEP read back valid={self.step_valid}{' (healed solid)' if self.step_healed else ''}; edge tolerance <= {self.max_edge_tolerance:.4f} mm; {self.rounds} rounds; "
             f"seconds: segment {s.segment:.2f}, fit {s.fit:.2f}, assemble {s.assemble:.2f}, "
             f"check {s.check:.2f}, total {s.total:.2f}"
         )

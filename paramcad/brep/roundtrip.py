@@ -9,7 +9,10 @@ motor can: a sliver face whose new pcurves cross, at every uncertainty from
 1e-4 to 1.5 mm). :func:`step_round_trip` tries the uncertainties that
 :func:`paramcad.io.step.write_step` tries, and where none reads back valid
 returns the broken faces' centroids, which :func:`patches_at` maps back to
-patches for a repair round.
+patches for a repair round. Where the solid is invalid in memory but reads
+back valid (the reader's healing mends it: a 2,048-point device shell and
+bracket, session 13), :func:`healed_solid` makes the read-back solid the
+result, its faces matched to the patches by order and surface.
 """
 
 from __future__ import annotations
@@ -21,9 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from paramcad.brep.assemble import BuiltSolid
 from paramcad.brep.mesh import MeshTopology
 
-__all__ = ["RoundTrip", "step_round_trip", "patches_at"]
+__all__ = ["RoundTrip", "step_round_trip", "patches_at", "healed_solid"]
 
 
 @dataclass(frozen=True)
@@ -31,11 +35,14 @@ class RoundTrip:
     """valid : the first file that reads back BRepCheck-valid was found.
     uncertainty : its length uncertainty, mm (None: OCCT's own choice, or none valid).
     broken_centroids : (k, 3) float, mm: centroids of the read-back faces BRepCheck
-    rejects at the first uncertainty (empty when ``valid``)."""
+    rejects at the first uncertainty (empty when ``valid``).
+    solid : the ``TopoDS_Solid`` read back valid (None when not ``valid``, or when the
+    file held more than one solid)."""
 
     valid: bool
     uncertainty: float | None
     broken_centroids: np.ndarray
+    solid: Any = None
 
 
 def _invalid_centroids(shape: Any) -> np.ndarray:
@@ -58,29 +65,70 @@ def _invalid_centroids(shape: Any) -> np.ndarray:
     return np.asarray(out, dtype=np.float64).reshape(-1, 3)
 
 
+def _subshapes(shape: Any, solids: bool = False) -> list[Any]:
+    """The faces (or solids) of ``shape`` in exploration order, cast to their TopoDS type."""
+    from OCP.TopAbs import TopAbs_FACE, TopAbs_SOLID
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopoDS import TopoDS
+
+    cast = TopoDS.Solid if solids else TopoDS.Face
+    out = []
+    exp = TopExp_Explorer(shape, TopAbs_SOLID if solids else TopAbs_FACE)
+    while exp.More():
+        out.append(cast(exp.Current()))
+        exp.Next()
+    return out
+
+
 def step_round_trip(solid: Any) -> RoundTrip:
     """Write ``solid`` to a temporary STEP file at each of ``STEP_UNCERTAINTIES``
     and read it back with OCCT's reader, until one reads back BRepCheck-valid."""
-    from OCP.BRepCheck import BRepCheck_Analyzer
+    from paramcad.io.step import STEP_UNCERTAINTIES, write_step, write_until_valid
 
-    from paramcad.errors import FileFormatError
-    from paramcad.io.step import STEP_UNCERTAINTIES, read_step, write_step
-
-    first: np.ndarray | None = None
     with tempfile.TemporaryDirectory(prefix="paramcad-roundtrip-") as tmp:
         path = Path(tmp) / "solid.step"
-        for u in STEP_UNCERTAINTIES:
-            write_step(solid, path, uncertainty=u, verify=False)
-            try:
-                shape = read_step(path).shape
-            except FileFormatError:  # no solid came back: nothing to point at
-                first = np.zeros((0, 3)) if first is None else first
-                continue
-            if BRepCheck_Analyzer(shape).IsValid():
-                return RoundTrip(True, u, np.zeros((0, 3)))
-            if first is None:
-                first = _invalid_centroids(shape)
-    return RoundTrip(False, None, first if first is not None else np.zeros((0, 3)))
+        tries = write_until_valid(lambda u: write_step(solid, path, uncertainty=u, verify=False), path,
+                                  STEP_UNCERTAINTIES)
+    last = tries[-1]
+    if last.valid:
+        solids = _subshapes(last.shape, solids=True)
+        return RoundTrip(True, last.uncertainty, np.zeros((0, 3)), solids[0] if len(solids) == 1 else None)
+    first = next((t.shape for t in tries if t.shape is not None), None)  # no solid came back: nothing to point at
+    return RoundTrip(False, None, np.zeros((0, 3)) if first is None else _invalid_centroids(first))
+
+
+def healed_solid(built: BuiltSolid, solid: Any, atol: float = 1e-6) -> BuiltSolid | None:
+    """``built`` with the solid read back from STEP (``solid``) in its place: its faces
+    in patch order, their surfaces, and all its edges (the reader may merge or drop
+    edges, so they are no longer one per border).
+
+    The reader keeps the faces in the order written and their surfaces (poles, knots,
+    placements): face i is patch i when its surface, at the middle of its parameter
+    range, lies within ``atol`` mm of patch i's surface at the same parameters. None
+    when the face counts differ or a face does not match (nothing is guessed)."""
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepTools import BRepTools
+    from OCP.TopAbs import TopAbs_EDGE
+    from OCP.TopExp import TopExp
+    from OCP.TopoDS import TopoDS
+    from OCP.collections import IndexedMap_TopoDS_Shape_TopTools_ShapeMapHasher as ShapeMap
+
+    faces = _subshapes(solid)
+    if len(faces) != len(built.faces):
+        return None
+    surfaces = []
+    for new, old in zip(faces, built.faces):
+        s_new, s_old = BRep_Tool.Surface_s(new), BRep_Tool.Surface_s(old)
+        u0, u1, v0, v1 = BRepTools.UVBounds_s(new)
+        u, v = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
+        if s_new.Value(u, v).Distance(s_old.Value(u, v)) > atol:
+            return None
+        surfaces.append(s_new)
+    emap = ShapeMap()
+    TopExp.MapShapes_s(solid, TopAbs_EDGE, emap)
+    edges = tuple(TopoDS.Edge(emap.FindKey(i)) for i in range(1, emap.Extent() + 1))
+    tols = np.array([BRep_Tool.Tolerance_s(e) for e in edges])
+    return BuiltSolid(solid, tuple(faces), tuple(surfaces), edges, float(tols.max(initial=0.0)), tols)
 
 
 def patches_at(points: np.ndarray, topo: MeshTopology, labels: np.ndarray) -> np.ndarray:

@@ -15,14 +15,15 @@ import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 from paramcad.errors import FileFormatError, GeometryError
 from paramcad.io.atomic import atomic_path
 
 log = logging.getLogger("paramcad.io")
 
-__all__ = ["StepPart", "STEP_UNCERTAINTIES", "write_step", "read_step", "step_schema", "step_uncertainty"]
+__all__ = ["StepPart", "ReadBack", "STEP_UNCERTAINTIES", "write_step", "write_until_valid", "read_step", "step_schema",
+           "step_uncertainty"]
 
 AP242_HEADER = "AP242_MANAGED_MODEL_BASED_3D_ENGINEERING_MIM_LF"
 KEYS_KEY = "paramcad:keys"  # JSON list of the metadata keys, so they can be enumerated on read
@@ -44,6 +45,19 @@ class StepPart:
     shape: Any  # OCP TopoDS_Shape
     name: str
     metadata: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class ReadBack:
+    """One write of :func:`write_until_valid` as OCCT's reader saw it.
+
+    uncertainty : the length uncertainty the file was written at, mm (None: OCCT's choice).
+    shape : the shape read back (None: no solid came back). valid : it is BRepCheck-valid.
+    """
+
+    uncertainty: float | None
+    shape: Any | None
+    valid: bool
 
 
 def _quiet_occ() -> None:
@@ -128,12 +142,9 @@ def write_step(solid: Any, path: str | Path, name: str = "part", metadata: Mappi
     tries = (uncertainty,) if uncertainty is not None else STEP_UNCERTAINTIES if verify else (None,)
     check = verify and uncertainty is None and len(tries) > 1 and _has_solid(shape)
     with atomic_path(target, suffix=".step") as tmp:
-        for u in tries:
-            _write_document(doc, name, tmp, target, u)
-            if not check or _reads_back_valid(tmp):
-                break
-            log.info("write_step: %s read back invalid at uncertainty %s", target.name, u or "OCCT's")
-        else:
+        if not check:
+            _write_document(doc, name, tmp, target, tries[0])
+        elif not write_until_valid(lambda u: _write_document(doc, name, tmp, target, u), tmp, tries)[-1].valid:
             log.warning("write_step: %s reads back invalid at every uncertainty tried (%s); written at the first",
                         target.name, ", ".join(str(u or "OCCT's") for u in tries))
             _write_document(doc, name, tmp, target, tries[0])
@@ -200,15 +211,34 @@ def _has_solid(shape: Any) -> bool:
     return TopExp_Explorer(shape, TopAbs_SOLID).More()
 
 
-def _reads_back_valid(path: Path) -> bool:
-    """True when OCCT's STEP reader returns a BRepCheck-valid shape with a solid from ``path``."""
+def _read_back(path: Path) -> tuple[Any | None, bool]:
+    """OCCT's STEP reader on ``path``: the shape (None when no solid comes back) and whether it is BRepCheck-valid."""
     from OCP.BRepCheck import BRepCheck_Analyzer
 
     try:
         shape = read_step(path).shape
     except FileFormatError:
-        return False
-    return bool(BRepCheck_Analyzer(shape).IsValid())
+        return None, False
+    return shape, bool(BRepCheck_Analyzer(shape).IsValid())
+
+
+def write_until_valid(write: Callable[[float | None], Any], path: str | Path,
+                      tries: Sequence[float | None] = STEP_UNCERTAINTIES) -> tuple[ReadBack, ...]:
+    """Call ``write(u)`` (which writes a STEP file to ``path`` at uncertainty ``u``) for each
+    of ``tries`` and read the file back, until a solid reads back BRepCheck-valid.
+
+    Returns every read back, in order: the last is the valid one, or none is valid.
+    The file at ``path`` is the last one written.
+    """
+    out: list[ReadBack] = []
+    for u in tries:
+        write(u)
+        shape, valid = _read_back(Path(path))
+        out.append(ReadBack(u, shape, valid))
+        if valid:
+            break
+        log.info("write_until_valid: %s read back invalid at uncertainty %s", Path(path).name, u or "OCCT's")
+    return tuple(out)
 
 
 def step_schema(path: str | Path) -> str:
