@@ -393,6 +393,20 @@ def test_healed_solid_matches_the_read_back_faces_to_the_patches_or_gives_none()
     assert healed_solid(dataclasses.replace(_built_of(r), faces=r.faces[:-1]), rt.solid) is None
 
 
+def test_healed_solid_matches_planes_and_a_concave_cylinder():
+    pytest.importorskip("gmsh")
+    import build123d as bd
+
+    from paramcad.brep.meshing import gmsh_mesh
+    from paramcad.brep.roundtrip import healed_solid, step_round_trip
+
+    v, f = gmsh_mesh(bd.Box(40, 30, 12) - bd.Cylinder(8, 12), 1.0)
+    r = fit_brep(v, f)
+    assert r.report.n_cylinders >= 1 and r.report.n_planes >= 6, r.report.summary()
+    rt = step_round_trip(r.solid)
+    assert rt.valid and healed_solid(_built_of(r), rt.solid) is not None
+
+
 def test_a_solid_invalid_in_memory_that_reads_back_valid_is_returned_healed(monkeypatch):
     """fit_brep returns (and measures) the read-back solid when its own is invalid and the
     STEP file's is valid; where the faces do not match, the fitted solid stays."""

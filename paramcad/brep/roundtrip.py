@@ -103,11 +103,13 @@ def healed_solid(built: BuiltSolid, solid: Any, atol: float = 1e-6) -> BuiltSoli
     edges, so they are no longer one per border).
 
     The reader keeps the faces in the order written and their surfaces (poles, knots,
-    placements): face i is patch i when its surface, at the middle of its parameter
-    range, lies within ``atol`` mm of patch i's surface at the same parameters. None
+    placements): face i is patch i when its surface point at the middle of its parameter
+    range lies within ``atol`` mm of patch i's surface (at the same parameters, else by
+    projection: a plane or cylinder read back may be parametrised another way). None
     when the face counts differ or a face does not match (nothing is guessed)."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepTools import BRepTools
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
     from OCP.TopAbs import TopAbs_EDGE
     from OCP.TopExp import TopExp
     from OCP.TopoDS import TopoDS
@@ -121,8 +123,11 @@ def healed_solid(built: BuiltSolid, solid: Any, atol: float = 1e-6) -> BuiltSoli
         s_new, s_old = BRep_Tool.Surface_s(new), BRep_Tool.Surface_s(old)
         u0, u1, v0, v1 = BRepTools.UVBounds_s(new)
         u, v = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
-        if s_new.Value(u, v).Distance(s_old.Value(u, v)) > atol:
-            return None
+        p = s_new.Value(u, v)
+        if p.Distance(s_old.Value(u, v)) > atol:
+            proj = GeomAPI_ProjectPointOnSurf(p, s_old)
+            if proj.NbPoints() == 0 or proj.LowerDistance() > atol:
+                return None
         surfaces.append(s_new)
     emap = ShapeMap()
     TopExp.MapShapes_s(solid, TopAbs_EDGE, emap)
