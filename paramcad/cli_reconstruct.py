@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
+import sys
+import time
 from pathlib import Path
+from typing import Callable, Iterator
 
-__all__ = ["register", "load_cloud"]
+__all__ = ["register", "load_cloud", "stage_progress"]
 
 _MESH_AS_CLOUD = (".stl",)
 
@@ -26,6 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--name", default=None, help="product name in the STEP file (default: the output's stem)")
     s.add_argument("--normals", action="store_true",
                    help="use the normals stored in the input (PLY nx/ny/nz or NPZ 'normals') instead of PCA")
+    s.add_argument("--quiet", action="store_true",
+                   help="no progress bar and no stage log on stderr (the B-Rep stage alone takes minutes)")
     s.set_defaults(func=_cmd_reconstruct)
 
 
@@ -41,27 +48,72 @@ def load_cloud(path: str | Path, with_normals: bool = False):
     return pts, (nrm if with_normals else None)
 
 
+class _BarLog(logging.Handler):
+    """paramcad's INFO lines on stderr above the bar, with the seconds since the start."""
+
+    def __init__(self, start: float) -> None:
+        super().__init__(logging.INFO)
+        self.start = start
+
+    def emit(self, record: logging.LogRecord) -> None:
+        from tqdm import tqdm
+
+        tqdm.write(f"[{time.perf_counter() - self.start:7.1f} s] {record.getMessage()}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def stage_progress(stages: tuple[str, ...], quiet: bool = False) -> Iterator[Callable[[str], None]]:
+    """A tqdm bar over ``stages`` on stderr and the ``paramcad`` INFO log above it; yields the
+    callback that a stage calls with its name as it starts. ``quiet``: neither."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(stages), desc="reconstruct", unit="stage", file=sys.stderr, disable=quiet)
+    logger = logging.getLogger("paramcad")
+    handler, level = _BarLog(time.perf_counter()), logger.level
+    if not quiet:
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+    seen: list[str] = []
+
+    def on_stage(name: str) -> None:
+        if seen:
+            bar.update(1)
+        seen.append(name)
+        bar.set_description_str(name)
+
+    try:
+        yield on_stage
+        bar.update(len(stages) - bar.n)
+    finally:
+        bar.close()
+        if not quiet:
+            logger.removeHandler(handler)
+            logger.setLevel(level)
+
+
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from paramcad.errors import PointCloudError
     from paramcad.io.atomic import write_json_atomic
-    from paramcad.pipeline import reconstruct_part
+    from paramcad.pipeline import STAGES, reconstruct_part
 
     points, normals = load_cloud(args.cloud, args.normals)
     if args.normals and normals is None:
         raise PointCloudError(f"{args.cloud}: --normals given but the file has no normals")
     out = Path(args.out)
     name = args.name or out.stem
-    part = reconstruct_part(points, normals, name=name, category=args.category)
-    part.export_step(out)
-    if args.stl:
-        part.export_stl(args.stl)
-    if args.report:
-        write_json_atomic(args.report, part.report())
-    if args.png:
-        from paramcad.viz import plot_deviation
+    with stage_progress(STAGES + ("files",), args.quiet) as on_stage:
+        part = reconstruct_part(points, normals, name=name, category=args.category, progress=on_stage)
+        on_stage("files")
+        part.export_step(out)
+        if args.stl:
+            part.export_stl(args.stl)
+        if args.report:
+            write_json_atomic(args.report, part.report())
+        if args.png:
+            from paramcad.viz import plot_deviation
 
-        plot_deviation(part.mesh.vertices, part.mesh.faces, part.deviation, args.png,
-                       tolerance=part.fit_report.tolerance, title=f"{name}: B-Rep to mesh deviation")
+            plot_deviation(part.mesh.vertices, part.mesh.faces, part.deviation, args.png,
+                           tolerance=part.fit_report.tolerance, title=f"{name}: B-Rep to mesh deviation")
     rep = part.fit_report
     s = part.seconds
     status = "met" if rep.met else "MISSED"

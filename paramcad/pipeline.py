@@ -14,10 +14,11 @@ mesh vertex, measured parameters, seconds per stage) and writes STEP AP242
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -26,7 +27,12 @@ from paramcad.measure.definitions import DEFAULT_MEASURE_CONFIG, MeasureConfig
 from paramcad.reconstruct.config import ReconstructConfig
 from paramcad.spec.params import PARAMETER_NAMES
 
-__all__ = ["PipelineConfig", "ReconstructedPart", "reconstruct_part"]
+__all__ = ["PipelineConfig", "ReconstructedPart", "reconstruct_part", "STAGES"]
+
+log = logging.getLogger("paramcad.pipeline")
+
+STAGES = ("mesh", "B-Rep", "parameters")
+"""The stages :func:`reconstruct_part` reports to its ``progress`` callback, in order."""
 
 
 @dataclass(frozen=True)
@@ -169,6 +175,7 @@ def reconstruct_part(
     name: str = "part",
     category: str | None = None,
     labels: Sequence[str] = (),
+    progress: Callable[[str], None] | None = None,
 ) -> ReconstructedPart:
     """Point cloud -> watertight mesh -> B-Rep solid -> measured part.
 
@@ -178,15 +185,25 @@ def reconstruct_part(
     Raises PointCloudError for a bad cloud, GeometryError when the mesh fails
     its checks. The B-Rep is returned even where it misses the 0.05 mm
     tolerance: read ``part.fit_report.met``.
+    progress : called with each name of :data:`STAGES` as that stage starts (the
+    stages also log what they did on the ``paramcad`` loggers, at INFO: the B-Rep
+    stage one line per refinement round).
     """
     from paramcad.brep import fit_brep
     from paramcad.reconstruct import reconstruct_mesh
 
+    tell = progress or (lambda stage: None)
     t0 = time.perf_counter()
+    tell("mesh")
     mesh = reconstruct_mesh(points, config.reconstruct, targets, normals=normals)
     t1 = time.perf_counter()
+    log.info("mesh: %d points -> %d faces in %.1f s", len(np.asarray(points)), len(mesh.faces), t1 - t0)
+    tell("B-Rep")
     brep = fit_brep(mesh.vertices, mesh.faces, config.brep)
     t2 = time.perf_counter()
+    log.info("B-Rep: %d patches, valid=%s, Hausdorff %.3f mm in %.1f s", brep.report.n_patches,
+             brep.report.valid, brep.report.hausdorff, t2 - t1)
+    tell("parameters")
     params: dict[str, float] = {}
     if config.measure_parameters:
         from paramcad.measure import measure_solid

@@ -338,6 +338,9 @@ def test_cli_reconstruct_writes_every_file(tmp_path, monkeypatch, capsys):
 
     def fake(points, normals=None, **kw):
         seen.update(n=len(points), normals=normals, **kw)
+        for stage in pipeline.STAGES:
+            kw["progress"](stage)
+            pipeline.log.info("stage %s ran", stage)
         return part.with_metadata(name=kw["name"], category=kw["category"])
 
     monkeypatch.setattr(pipeline, "reconstruct_part", fake)
@@ -352,9 +355,18 @@ def test_cli_reconstruct_writes_every_file(tmp_path, monkeypatch, capsys):
     assert len(read_mesh(out / "p.stl", require_closed=True)[1]) == len(part.mesh.faces)
     assert json.loads((out / "r.json").read_text())["brep"]["n_patches"] == part.fit_report.n_patches
     assert (out / "d.png").read_bytes()[:4] == b"\x89PNG"
-    assert "Hausdorff" in capsys.readouterr().out
-    main(["reconstruct", str(tmp_path / "c.ply"), "-o", str(out / "q.step"), "--normals"])
+    captured = capsys.readouterr()
+    assert "Hausdorff" in captured.out
+    # progress on stderr: the stage log with its seconds and the bar through all 4 stages
+    assert "s] stage B-Rep ran" in captured.err and "4/4" in captured.err
+    main(["reconstruct", str(tmp_path / "c.ply"), "-o", str(out / "q.step"), "--normals", "--quiet"])
     assert seen["normals"] is not None and np.allclose(seen["normals"][:, 2], 1.0)
+    assert capsys.readouterr().err == ""  # --quiet: neither bar nor log
+    import logging
+
+    from paramcad.cli_reconstruct import _BarLog
+
+    assert not any(isinstance(h, _BarLog) for h in logging.getLogger("paramcad").handlers)  # removed afterwards
 
 
 def test_cli_reconstruct_bad_inputs_are_clean_errors(tmp_path, capsys):
