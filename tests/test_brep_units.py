@@ -363,6 +363,10 @@ def test_a_face_that_breaks_read_back_from_step_takes_a_repair_round(monkeypatch
     rep = fit_brep(v, f, SMALL).report
     assert rep.step_valid is False and not rep.met and rep.valid
     assert rep.rounds >= plain.rounds + SMALL.repair_rounds  # every repair tried, then the best kept
+    # broken where no face points at a patch (an invalid shell, no solid): no repair round repeats the solid
+    monkeypatch.setattr(brep, "step_round_trip", lambda solid: RoundTrip(False, None, np.zeros((0, 3))))
+    blind = fit_brep(v, f, SMALL).report
+    assert blind.step_valid is False and blind.rounds == plain.rounds and blind.n_patches == plain.n_patches
     off = fit_brep(v, f, dataclasses.replace(SMALL, step_check=False)).report
     assert off.step_valid is None and off.met
 
@@ -405,6 +409,33 @@ def test_healed_solid_matches_planes_and_a_concave_cylinder():
     assert r.report.n_cylinders >= 1 and r.report.n_planes >= 6, r.report.summary()
     rt = step_round_trip(r.solid)
     assert rt.valid and healed_solid(_built_of(r), rt.solid) is not None
+
+
+def _box_shell(reverse: int | None = None, drop: int | None = None):
+    from OCP.BRep import BRep_Builder
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox
+    from OCP.TopoDS import TopoDS_Shell
+
+    from paramcad.brep.roundtrip import _subshapes
+
+    faces = _subshapes(BRepPrimAPI_MakeBox(10.0, 20.0, 30.0).Shape())
+    shell, builder = TopoDS_Shell(), BRep_Builder()
+    builder.MakeShell(shell)
+    for i, face in enumerate(faces):
+        if i != drop:
+            builder.Add(shell, face.Reversed() if i == reverse else face)
+    return shell
+
+
+def test_misoriented_faces_finds_a_reversed_face_and_an_open_border():
+    from paramcad.brep.roundtrip import _broken_centroids, misoriented_faces
+
+    assert misoriented_faces(_box_shell()) == []
+    bad = misoriented_faces(_box_shell(reverse=2))
+    assert 2 in bad and len(bad) == 5  # the face and its 4 neighbours: every shared edge runs the same way twice
+    assert len(misoriented_faces(_box_shell(drop=0))) == 4  # the neighbours of the hole own an edge alone
+    assert _broken_centroids(_box_shell(reverse=2)).shape == (5, 3)
+    assert _broken_centroids(_box_shell()).shape == (0, 3)
 
 
 def test_a_solid_invalid_in_memory_that_reads_back_valid_is_returned_healed(monkeypatch):

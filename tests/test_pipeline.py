@@ -439,6 +439,8 @@ def test_mesh_only_case_measures_both_directions_and_stops(tmp_path):
     assert 0 < rec["mesh_to_truth"]["mean"] < 1.0 and 0 < rec["truth_to_mesh"]["mean"] < 1.0
     assert rec["mesh_faces"] > 0 and "brep" not in rec["seconds"] and not (tmp_path / "step").exists()
     assert rec["true_genus"] == 3 and rec["mesh_genus_poisson"] >= rec["mesh_genus"]  # its three holes
+    kept = np.load(tmp_path / "meshes" / "mounting_bracket-4000-2048-mesh.npz")  # the mesh, to rerun the B-Rep
+    assert kept["faces"].shape == (rec["mesh_faces"], 3) and kept["vertices"].shape[1] == 3
 
 
 def _sleeper(args, path):

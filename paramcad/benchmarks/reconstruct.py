@@ -24,7 +24,9 @@ file reads back (OCCT's reader) as one BRepCheck-valid closed solid, and at
 which length uncertainty it was written, whether gmsh (a
 second STEP reader with its own OCCT) imports the written STEP as a volume,
 and seconds per stage. Each case leaves its record (``cases/NAME.json``) and
-the stages' INFO log (``cases/NAME.log``: rounds, repairs, STEP round trips).
+the stages' INFO log (``cases/NAME.log``: rounds, repairs, STEP round trips), and its
+mesh (``meshes/NAME.npz``: ``vertices``, ``faces``; Poisson is not bit-repeatable, so a
+B-Rep case is rerun from it with :func:`paramcad.brep.fit_brep`).
 ``--mesh-only`` stops after the mesh stage (its cases
 are stored apart, with a ``-mesh`` suffix).
 """
@@ -193,6 +195,11 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
         rec["mesh_genus_poisson"] = handles["genus_before"]
     rec["mesh_to_truth"] = _surface_distance(mesh.vertices, mesh.faces, gt_v, gt_f, seed)
     rec["truth_to_mesh"] = _surface_distance(gt_v, gt_f, mesh.vertices, mesh.faces, seed)
+    # the mesh itself: Poisson is not bit-repeatable, so a B-Rep case is rerun from this file
+    from paramcad.io.atomic import atomic_path
+
+    with atomic_path(Path(out_dir) / "meshes" / f"{family}-{seed:04d}-{n_points}{'-mesh' if mesh_only else ''}.npz") as tmp:
+        np.savez_compressed(tmp, vertices=mesh.vertices, faces=mesh.faces)
     if mesh_only:
         return rec
     if partial is not None:

@@ -268,12 +268,14 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                      f"reads back from STEP with {len(rt.broken_centroids)} invalid faces at every uncertainty")
             if not rt.valid:
                 best = ((best[0][0], False, best[0][2]),) + best[1:]
-                if best[0][0]:
+                if best[0][0] and len(rt.broken_centroids):
                     seg = best[1]
                     new = repaired_segmentation(patches_at(rt.broken_centroids, topo, seg.labels), "read-back invalid")
                     if new is not None:
                         seg, levels = new, {}
                         continue
+                elif best[0][0]:  # a repair round that splits nothing repeats the same solid (a radome: 6 x 90 s)
+                    log.info("round %d: nothing in the read-back solid points at a patch: no repair round", rounds)
         break
     assert best is not None
     rt_best = round_trip[1] if round_trip is not None and round_trip[0] is best[3] else None

@@ -27,7 +27,7 @@ import numpy as np
 from paramcad.brep.assemble import BuiltSolid
 from paramcad.brep.mesh import MeshTopology
 
-__all__ = ["RoundTrip", "step_round_trip", "patches_at", "healed_solid"]
+__all__ = ["RoundTrip", "step_round_trip", "patches_at", "healed_solid", "misoriented_faces"]
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,8 @@ class RoundTrip:
     """valid : the first file that reads back BRepCheck-valid was found.
     uncertainty : its length uncertainty, mm (None: OCCT's own choice, or none valid).
     broken_centroids : (k, 3) float, mm: centroids of the read-back faces BRepCheck
-    rejects at the first uncertainty (empty when ``valid``).
+    rejects at the first uncertainty, or where none is, of the faces whose shell
+    orientation is broken (:func:`misoriented_faces`); empty when ``valid``.
     solid : the ``TopoDS_Solid`` read back valid (None when not ``valid``, or when the
     file held more than one solid)."""
 
@@ -45,23 +46,55 @@ class RoundTrip:
     solid: Any = None
 
 
-def _invalid_centroids(shape: Any) -> np.ndarray:
-    from OCP.BRepCheck import BRepCheck_Analyzer
+def _centroid(face: Any) -> tuple[float, float, float]:
     from OCP.BRepGProp import BRepGProp
     from OCP.GProp import GProp_GProps
-    from OCP.TopAbs import TopAbs_FACE
-    from OCP.TopExp import TopExp_Explorer
 
-    out = []
-    exp = TopExp_Explorer(shape, TopAbs_FACE)
-    while exp.More():
-        face = exp.Current()
-        if not BRepCheck_Analyzer(face).IsValid():
-            g = GProp_GProps()
-            BRepGProp.SurfaceProperties_s(face, g)
-            c = g.CentreOfMass()
-            out.append((c.X(), c.Y(), c.Z()))
-        exp.Next()
+    g = GProp_GProps()
+    BRepGProp.SurfaceProperties_s(face, g)
+    c = g.CentreOfMass()
+    return c.X(), c.Y(), c.Z()
+
+
+def misoriented_faces(shape: Any) -> list[int]:
+    """Indices (exploration order) of the faces of ``shape`` that meet a neighbour along an
+    edge both use in the same direction, or that own an edge no other face uses: the
+    shell's orientation is broken there (``BRepCheck_Shell``: BadOrientationOfSubshape).
+
+    A 2,048-point radome read back (session 14) with every face valid and the solid
+    invalid: the reader had cut one face's wire into 3 loops, 2 of whose edges then ran
+    the same way as in their neighbours."""
+    from OCP.BRep import BRep_Tool
+    from OCP.TopAbs import TopAbs_EDGE
+    from OCP.TopExp import TopExp, TopExp_Explorer
+    from OCP.TopoDS import TopoDS
+    from OCP.collections import IndexedMap_TopoDS_Shape_TopTools_ShapeMapHasher as ShapeMap
+
+    emap = ShapeMap()
+    TopExp.MapShapes_s(shape, TopAbs_EDGE, emap)
+    uses: dict[int, list[tuple[int, int]]] = {}
+    for i, face in enumerate(_subshapes(shape)):
+        exp = TopExp_Explorer(face, TopAbs_EDGE)  # edge orientations composed with the face's
+        while exp.More():
+            edge = TopoDS.Edge(exp.Current())
+            if not BRep_Tool.Degenerated_s(edge):
+                uses.setdefault(emap.FindIndex(edge), []).append((i, int(edge.Orientation())))
+            exp.Next()
+    bad: set[int] = set()
+    for u in uses.values():
+        if len(u) == 1 or (len(u) == 2 and u[0][0] != u[1][0] and u[0][1] == u[1][1]):
+            bad.update(i for i, _ in u)
+    return sorted(bad)
+
+
+def _broken_centroids(shape: Any) -> np.ndarray:
+    """(k, 3) centroids of the faces BRepCheck rejects, else of the :func:`misoriented_faces`."""
+    from OCP.BRepCheck import BRepCheck_Analyzer
+
+    faces = _subshapes(shape)
+    out = [_centroid(f) for f in faces if not BRepCheck_Analyzer(f).IsValid()]
+    if not out:
+        out = [_centroid(faces[i]) for i in misoriented_faces(shape)]
     return np.asarray(out, dtype=np.float64).reshape(-1, 3)
 
 
@@ -94,7 +127,7 @@ def step_round_trip(solid: Any) -> RoundTrip:
         solids = _subshapes(last.shape, solids=True)
         return RoundTrip(True, last.uncertainty, np.zeros((0, 3)), solids[0] if len(solids) == 1 else None)
     first = next((t.shape for t in tries if t.shape is not None), None)  # no solid came back: nothing to point at
-    return RoundTrip(False, None, np.zeros((0, 3)) if first is None else _invalid_centroids(first))
+    return RoundTrip(False, None, np.zeros((0, 3)) if first is None else _broken_centroids(first))
 
 
 def healed_solid(built: BuiltSolid, solid: Any, atol: float = 1e-6) -> BuiltSolid | None:
