@@ -397,6 +397,19 @@ def test_evaluation_set_is_fixed_and_covers_every_family():
         assert sorted(s for f, s in ev if f == fam) == list(range(EVAL_SEED, EVAL_SEED + 10))
 
 
+def test_evaluation_set_from_a_later_part_is_the_tail_of_the_full_set():
+    import pytest
+
+    from paramcad.benchmarks.reconstruct import EVAL_SEED, evaluation_set
+
+    full = evaluation_set(3, ["radome", "hub_cap"])
+    tail = evaluation_set(3, ["radome", "hub_cap"], first_part=1)
+    assert tail == [c for c in full if c[1] >= EVAL_SEED + 1] and len(tail) == 4
+    for bad in (-1, 3):
+        with pytest.raises(ValueError, match="first_part"):
+            evaluation_set(3, first_part=bad)
+
+
 def _rec(fam, n, **kw):
     base = {"family": fam, "seed": 1, "points": n, "watertight": False, "valid_solid": False,
             "hausdorff_ok": False, "gmsh_ok": False, "stage_failed": None, "seconds": {}}

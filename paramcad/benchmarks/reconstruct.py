@@ -58,6 +58,9 @@ def register(bsub: argparse._SubParsersAction) -> None:
     s = bsub.add_parser("reconstruct", help="points -> mesh -> B-Rep -> STEP on family parts (issue 4 table)")
     s.add_argument("--out", required=True, help="results folder (per-case JSON, STEP, results.json/.md/.png)")
     s.add_argument("--per-family", type=int, default=10, help="parts per family (fixed seeds from 4000)")
+    s.add_argument("--first-part", type=int, default=0,
+                   help="index of each family's first part (seed 4000 + index): run or summarise only "
+                        "parts first-part .. per-family - 1, e.g. to spread the set over machines")
     s.add_argument("--points", type=int, nargs="+", default=[2048, 25000], help="cloud sizes")
     s.add_argument("--families", nargs="*", default=None, help="subset of families (default: all)")
     s.add_argument("--timeout", type=float, default=600.0, help="seconds per case before it is recorded as timed out")
@@ -72,17 +75,24 @@ def register(bsub: argparse._SubParsersAction) -> None:
 
 def _cmd(args: argparse.Namespace) -> int:
     result = run_benchmark(args.out, args.per_family, args.points, args.families, args.timeout, args.given_normals,
-                           run_new=not args.report_only, mesh_only=args.mesh_only, densify=not args.no_densify)
+                           run_new=not args.report_only, mesh_only=args.mesh_only, densify=not args.no_densify,
+                           first_part=args.first_part)
     print(result["markdown"])
     return 0
 
 
-def evaluation_set(per_family: int, families: Sequence[str] | None = None) -> list[tuple[str, int]]:
-    """(family, seed) of the fixed evaluation set, family-major in FAMILIES order."""
+def evaluation_set(per_family: int, families: Sequence[str] | None = None,
+                   first_part: int = 0) -> list[tuple[str, int]]:
+    """(family, seed) of the fixed evaluation set, part-major, families in FAMILIES order.
+
+    Parts ``first_part .. per_family - 1`` of each family (seeds ``EVAL_SEED + i``).
+    """
     from generators import FAMILIES
 
+    if not 0 <= first_part < per_family:
+        raise ValueError(f"first_part: need 0 <= first_part < per_family = {per_family}, got {first_part}")
     names = list(FAMILIES) if not families else [f for f in FAMILIES if f in set(families)]
-    return [(f, EVAL_SEED + i) for i in range(per_family) for f in names]
+    return [(f, EVAL_SEED + i) for i in range(first_part, per_family) for f in names]
 
 
 def ground_truth_solid(family: str, seed: int) -> Any:
@@ -305,8 +315,10 @@ def run_with_limit(target: Any, args: tuple, path: Path, timeout: float) -> dict
 def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = (2048, 25000),
                   families: Sequence[str] | None = None, timeout: float = 600.0,
                   given_normals: bool = False, progress: bool = True, run_new: bool = True,
-                  mesh_only: bool = False, densify: bool = True) -> dict[str, Any]:
+                  mesh_only: bool = False, densify: bool = True, first_part: int = 0) -> dict[str, Any]:
     """Run (or resume) the benchmark; write results.json, results.md and results.png under ``out``.
+
+    first_part : run (and summarise) only parts ``first_part .. per_family - 1`` of each family.
 
     run_new=False runs no case and summarises the per-case results already there.
     mesh_only : stop every case after the mesh stage (results-mesh.* and ``-mesh`` cases).
@@ -321,9 +333,10 @@ def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = 
     _preload()
     tag = ("-given" if given_normals else "") + ("" if densify else "-nodensify") + ("-mesh" if mesh_only else "")
     # round-robin (part index, size, family): a run stopped early still covers every family and size
-    ev = evaluation_set(per_family, families)
+    ev = evaluation_set(per_family, families, first_part)
     n_fam = len({f for f, _ in ev})
-    cases = [(f, s, n) for i in range(per_family) for n in sizes for f, s in ev[i * n_fam:(i + 1) * n_fam]]
+    cases = [(f, s, n) for i in range(per_family - first_part) for n in sizes
+             for f, s in ev[i * n_fam:(i + 1) * n_fam]]
     records = []
     wall = time.perf_counter()
     for fam, seed, n in tqdm(cases, desc="reconstruct benchmark", unit="case", disable=not progress):
@@ -341,7 +354,8 @@ def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = 
     text = markdown(rows)
     name = "results" + ("" if densify else "-nodensify") + ("-mesh" if mesh_only else "")
     write_json_atomic(out / f"{name}.json", {"records": records, "summary": rows, "targets": TARGETS,
-                                              "per_family": per_family, "sizes": list(sizes),
+                                              "per_family": per_family, "first_part": first_part,
+                                              "sizes": list(sizes),
                                               "given_normals": given_normals, "mesh_only": mesh_only,
                                               "densify": densify,
                                               "timeout_s": timeout, "cases_done": len(records),
