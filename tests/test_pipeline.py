@@ -454,6 +454,9 @@ def test_mesh_only_case_measures_both_directions_and_stops(tmp_path):
     assert rec["true_genus"] == 3 and rec["mesh_genus_poisson"] >= rec["mesh_genus"]  # its three holes
     kept = np.load(tmp_path / "meshes" / "mounting_bracket-4000-2048-mesh.npz")  # the mesh, to rerun the B-Rep
     assert kept["faces"].shape == (rec["mesh_faces"], 3) and kept["vertices"].shape[1] == 3
+    code = rec["run"]["code"]  # the record names the code it measured (it outlives the machine)
+    assert code["version"] and (code["commit"] is None or len(code["commit"]) == 40)
+    assert rec["run"]["started_utc"].endswith("+00:00") and rec["run"]["cpus"] >= 1
 
 
 def _sleeper(args, path):

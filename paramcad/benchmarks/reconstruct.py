@@ -166,8 +166,10 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     from paramcad.reconstruct import reconstruct_mesh
     from paramcad.sampling import sample_surface, tessellate
 
+    from paramcad.benchmarks.provenance import run_info
+
     rec: dict[str, Any] = {"family": family, "seed": seed, "points": n_points, "given_normals": given_normals,
-                           "mesh_only": mesh_only, "densify": densify,
+                           "mesh_only": mesh_only, "densify": densify, "run": run_info(),
                            "watertight": False, "valid_solid": False, "hausdorff_ok": False, "gmsh_ok": False,
                            "stage_failed": None, "error": None, "seconds": {}}
     sec = rec["seconds"]
