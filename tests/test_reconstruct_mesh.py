@@ -20,7 +20,7 @@ from paramcad.reconstruct.checks import (
     signed_volume,
 )
 from paramcad.reconstruct.poisson import close_small_holes, largest_component, screened_poisson
-from paramcad.reconstruct.smoothing import smooth_mesh, taubin_nu, untangle
+from paramcad.reconstruct.smoothing import despike, kink_angles, smooth_mesh, taubin_nu, untangle
 
 # ---------------------------------------------------------------- Poisson
 
@@ -123,6 +123,39 @@ def test_untangle_reverts_a_fold():
     assert info["intersecting_pairs"] > 0 and info["reverted_vertices"] >= 1
     assert len(self_intersecting_pairs(fixed, s.faces)) == 0
     np.testing.assert_allclose(fixed[0], s.vertices[0])
+
+
+def test_kink_angles_of_a_cube_and_a_fine_sphere():
+    box = trimesh.creation.box((10.0, 10.0, 10.0))
+    # each triangle: one coplanar and two perpendicular neighbours of equal area -> arccos(1/sqrt 3)
+    np.testing.assert_allclose(kink_angles(box.vertices, box.faces), np.degrees(np.arccos(1 / np.sqrt(3))),
+                               atol=1e-9)
+    s = trimesh.creation.icosphere(4, radius=20.0)
+    assert kink_angles(s.vertices, s.faces).max() < 5.0
+
+
+def test_despike_flattens_a_bump_and_leaves_the_rest():
+    s = trimesh.creation.icosphere(4, radius=20.0)
+    same, info = despike(s.vertices, s.faces)  # nothing over the threshold: nothing moves
+    assert info["kinks_before"] == 0 and info["steps"] == 0 and np.array_equal(same, s.vertices)
+    bumped = s.vertices.copy()
+    bumped[7] *= 1.08  # a 1.6 mm bump at one vertex (edges ~1.6 mm)
+    assert (kink_angles(bumped, s.faces) > 35).sum() >= 5  # its fan (vertex 7 has valence 5)
+    v, info = despike(bumped, s.faces)
+    assert info["kinks_before"] >= 5 and info["kinks_after"] == 0 and 1 <= info["steps"] <= 8
+    assert abs(np.linalg.norm(v[7]) - 20.0) < 0.5 * abs(np.linalg.norm(bumped[7]) - 20.0)
+    far = np.linalg.norm(s.vertices - s.vertices[7], axis=1) > 8.0  # beyond a few rings: untouched
+    assert far.sum() > 2000 and np.array_equal(v[far], bumped[far])
+    check_mesh(v, s.faces)  # still closed and outward; faces are never changed
+    assert info["moved_vertices"] < 100 and 0 < info["max_move"] < 1.6
+
+
+@pytest.mark.parametrize("kw, match", [({"max_kink_deg": 0.0}, "max_kink_deg"), ({"lamb": 1.5}, "lamb"),
+                                       ({"iterations": -1}, "iterations")])
+def test_despike_rejects_bad_settings(kw, match):
+    s = trimesh.creation.icosphere(1)
+    with pytest.raises(GeometryError, match=match):
+        despike(s.vertices, s.faces, **kw)
 
 
 # ----------------------------------------------------------------- checks

@@ -8,7 +8,8 @@ Pipeline of paper section II.D, one module per sub-stage::
     densify.py    sparse clouds: disc points on local quadrics up to 16,384 (ours)
     poisson.py    screened Poisson (adobe-lagrange), largest component, small holes
     handles.py    cut and cap small handles (tunnels through thin walls; ours)
-    smoothing.py  Taubin (100 x 0.3) / volume-constrained Laplacian (paper: 20 x 0.3)
+    smoothing.py  Taubin (100 x 0.3) / volume-constrained Laplacian (paper: 20 x 0.3),
+                  then the faces that still kink against their neighbours flattened (ours)
     snap.py       planar / cylindrical regions onto their primitives (ours, opt-in)
     optimise.py   Formulas 12-15 by gradient descent in torch (when targets given)
     checks.py     watertight + manifold (trimesh process=False, manifold3d),
@@ -49,7 +50,7 @@ from paramcad.reconstruct.normals import estimate_normals
 from paramcad.reconstruct.optimise import OptimiseTargets, optimise_mesh
 from paramcad.reconstruct.outliers import density_outlier_mask, validate_normals, validate_points
 from paramcad.reconstruct.poisson import close_small_holes, largest_component, screened_poisson
-from paramcad.reconstruct.smoothing import smooth_mesh, untangle
+from paramcad.reconstruct.smoothing import despike, kink_angles, smooth_mesh, untangle
 from paramcad.reconstruct.snap import snap_to_primitives
 
 __all__ = [
@@ -75,6 +76,8 @@ __all__ = [
     "remove_small_handles",
     "screened_poisson",
     "smooth_mesh",
+    "despike",
+    "kink_angles",
     "snap_to_primitives",
 ]
 
@@ -120,7 +123,8 @@ def reconstruct_mesh(
     counts, components, hole filling, ``inverted``: the surface came out inside
     out and its faces were turned), ``handles`` (genus before / after,
     loops cut, the loop limit in mm; or ``"skipped"``), ``optimise`` (initial/final terms,
-    iterations, converged; or ``"skipped"``), ``smoothing`` (method, guard:
+    iterations, converged; or ``"skipped"``), ``smoothing`` (method, ``despike``:
+    kinked faces before / after, steps, vertices moved, largest move in mm; guard:
     intersecting pairs found and vertices reverted), ``checks`` (see
     :func:`mesh_report`), ``seconds`` (per sub-stage and ``total``).
 
@@ -212,7 +216,10 @@ def reconstruct_mesh(
     sc = config.smoothing
     v_smooth = smooth_mesh(v, f, sc.iterations, sc.lamb, sc.method, sc.pass_band)
     report["smoothing"] = {"method": sc.method, "iterations": sc.iterations}
-    if sc.guard and sc.iterations > 0:
+    if sc.despike_deg > 0 and sc.despike_steps > 0:
+        v_smooth, dinfo = despike(v_smooth, f, sc.despike_deg, sc.despike_lamb, sc.despike_steps)
+        report["smoothing"]["despike"] = dinfo
+    if sc.guard and (sc.iterations > 0 or "despike" in report["smoothing"]):
         v_smooth, ginfo = untangle(v, v_smooth, f)
         report["smoothing"].update(ginfo)
     v = v_smooth

@@ -122,6 +122,17 @@ class SmoothingConfig:
     method: str = "taubin"        # ours: "taubin" (no shrinkage) or "laplacian" (volume-rescaled)
     pass_band: float = 0.05       # ours: Taubin k_PB = 1/lamb - 1/nu
     guard: bool = True            # ours: revert smoothing locally where it made faces intersect
+    despike_deg: float = 35.0     # ours: flatten faces turned more than this against their neighbours (0: off)
+    despike_steps: int = 8        # ours: at most this many umbrella steps on them (smoothing.despike)
+    despike_lamb: float = 0.5     # ours: their step factor
+
+    def __post_init__(self) -> None:
+        from paramcad.errors import SpecError
+
+        if not (0 <= self.despike_deg < 180 and self.despike_steps >= 0 and 0 < self.despike_lamb <= 1):
+            raise SpecError(f"SmoothingConfig: need 0 <= despike_deg < 180 (0: off), despike_steps >= 0 and "
+                            f"0 < despike_lamb <= 1, got {self.despike_deg}, {self.despike_steps}, "
+                            f"{self.despike_lamb}")
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,16 @@ steps changed the mean distance mesh -> truth by -2.8 to 0 %, truth -> mesh by
 On the B-Rep of two kept meshes, 100 more steps cut the faces over 0.05 mm by
 31 % (knob) and 14 % (mounting bracket) (``docs/benchmarks.md``, session 12).
 
+Kinks (ours): after the smoothing a few faces still turn sharply against all their
+neighbours (a 2,048-point bracket: 145 of 90,716 faces more than 35 deg off the mean
+normal of their three edge neighbours, at well-shaped triangles: point-like dents and
+bumps of the Poisson surface). They set the B-Rep's Hausdorff distance: each of the five
+worst mesh vertices of that bracket's B-Rep (0.30-0.53 mm from their own patch's surface)
+is a vertex of such a face, where a B-spline height field cannot bend enough.
+:func:`despike` takes umbrella steps on the vertices of those faces (and their 1-ring),
+measured again after each step, until none is left or the steps run out; the rest of the
+mesh does not move.
+
 Guard (ours): umbrella smoothing can fold a sliver triangle of the Poisson mesh
 through its neighbours (seen once in three seeds on the 2 mm shell at 25,000
 points: 5 intersecting face pairs after Taubin, none before). :func:`untangle`
@@ -45,7 +55,7 @@ import numpy as np
 
 from paramcad.errors import GeometryError
 
-__all__ = ["smooth_mesh", "taubin_nu", "untangle"]
+__all__ = ["smooth_mesh", "taubin_nu", "untangle", "kink_angles", "despike"]
 
 
 def taubin_nu(lamb: float, pass_band: float = 0.05) -> float:
@@ -140,4 +150,85 @@ def untangle(
         reverted |= bad
         v[bad] = b[bad]
     info["reverted_vertices"] = int(reverted.sum())
+    return v, info
+
+
+def _vertex_adjacency(faces: np.ndarray, n_vertices: int):
+    """(V, V) CSR 0/1 matrix of the mesh's edges (no diagonal)."""
+    from scipy.sparse import coo_matrix
+
+    f = np.asarray(faces, dtype=np.int64)
+    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
+    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    adj = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n_vertices, n_vertices)).tocsr()
+    adj.data[:] = 1.0
+    return adj
+
+
+def kink_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) degrees: angle between each face's normal and the area-weighted mean normal
+    of the faces that share an edge with it (0 on a plane; ~30 at a 90 deg crease,
+    larger at an isolated dent or bump).
+
+    vertices : (V, 3) float, mm; faces : (F, 3) int, a closed manifold mesh.
+    """
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=False)
+    fn, area, pairs = mesh.face_normals, mesh.area_faces, mesh.face_adjacency
+    nb = np.zeros_like(fn)
+    np.add.at(nb, pairs[:, 0], fn[pairs[:, 1]] * area[pairs[:, 1], None])
+    np.add.at(nb, pairs[:, 1], fn[pairs[:, 0]] * area[pairs[:, 0], None])
+    nb /= np.maximum(np.linalg.norm(nb, axis=1), 1e-300)[:, None]
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", fn, nb), -1.0, 1.0)))
+
+
+def despike(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    max_kink_deg: float = 35.0,
+    lamb: float = 0.5,
+    iterations: int = 8,
+) -> tuple[np.ndarray, dict]:
+    """Flatten the faces whose :func:`kink_angles` exceed ``max_kink_deg`` (module docstring).
+
+    vertices     : (V, 3) float, mm; faces : (F, 3) int (unchanged: topology and
+                   watertightness stay)
+    max_kink_deg : faces turned more than this against their neighbours are flattened
+    lamb         : umbrella step x += lamb (mean of the 1-ring - x) on the vertices of
+                   those faces and their 1-ring
+    iterations   : at most this many steps; the kinks are measured again before each
+    Returns (vertices (V, 3) float64, info) with info keys ``kinks_before``,
+    ``kinks_after`` (faces over ``max_kink_deg``), ``steps``, ``moved_vertices`` and
+    ``max_move`` (mm).
+    """
+    if not (0 < max_kink_deg < 180):
+        raise GeometryError(f"max_kink_deg: must be in (0, 180) degrees, got {max_kink_deg}")
+    if not (0 < lamb <= 1):
+        raise GeometryError(f"lamb: must be in (0, 1], got {lamb}")
+    if not (isinstance(iterations, (int, np.integer)) and iterations >= 0):
+        raise GeometryError(f"iterations: must be an integer >= 0, got {iterations!r}")
+    f = np.asarray(faces, dtype=np.int64)
+    v0 = np.array(vertices, dtype=np.float64)
+    v = v0.copy()
+    adj = _vertex_adjacency(f, len(v))
+    degree = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1.0)
+    moved = np.zeros(len(v), dtype=bool)
+    kinks = kink_angles(v, f) > max_kink_deg
+    info = {"kinks_before": int(kinks.sum()), "steps": 0}
+    for _ in range(int(iterations)):
+        if not kinks.any():
+            break
+        sel = np.zeros(len(v), dtype=bool)
+        sel[np.unique(f[kinks])] = True
+        sel |= (adj @ sel.astype(np.float64)) > 0
+        mean = (adj @ v) / degree[:, None]
+        v[sel] += lamb * (mean[sel] - v[sel])
+        moved |= sel
+        info["steps"] += 1
+        kinks = kink_angles(v, f) > max_kink_deg
+    if not np.all(np.isfinite(v)):
+        raise GeometryError("despike: produced non-finite vertices")
+    info.update(kinks_after=int(kinks.sum()), moved_vertices=int(moved.sum()),
+                max_move=float(np.linalg.norm(v - v0, axis=1).max(initial=0.0)))
     return v, info
