@@ -41,6 +41,20 @@ def test_sphere_2048_watertight_outward_close_to_truth():
     check_mesh(res.vertices, res.faces)  # independent re-check of the returned arrays
 
 
+def test_despike_is_opt_in_and_keeps_the_mesh_closed():
+    from paramcad.errors import SpecError
+    from paramcad.reconstruct import SmoothingConfig
+
+    p, _, dist = A.sphere(500)
+    assert "despike" not in reconstruct_mesh(p).report["smoothing"]  # off by default
+    res = reconstruct_mesh(p, ReconstructConfig(smoothing=SmoothingConfig(despike_deg=35.0)))
+    info = res.report["smoothing"]["despike"]
+    assert info["kinks_after"] <= info["kinks_before"] and info["steps"] <= 8
+    assert res.report["checks"]["failed"] == [] and dist(res.vertices).mean() < 0.2
+    with pytest.raises(SpecError, match="despike_deg"):
+        SmoothingConfig(despike_deg=-1.0)
+
+
 def test_result_is_frozen_and_read_only():
     p, _, _ = A.sphere(500)
     res = reconstruct_mesh(p)

@@ -9,7 +9,7 @@ Pipeline of paper section II.D, one module per sub-stage::
     poisson.py    screened Poisson (adobe-lagrange), largest component, small holes
     handles.py    cut and cap small handles (tunnels through thin walls; ours)
     smoothing.py  Taubin (100 x 0.3) / volume-constrained Laplacian (paper: 20 x 0.3),
-                  then the faces that still kink against their neighbours flattened (ours)
+                  opt-in: then the faces that still kink against their neighbours flattened (ours)
     snap.py       planar / cylindrical regions onto their primitives (ours, opt-in)
     optimise.py   Formulas 12-15 by gradient descent in torch (when targets given)
     checks.py     watertight + manifold (trimesh process=False, manifold3d),

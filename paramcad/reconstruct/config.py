@@ -122,7 +122,9 @@ class SmoothingConfig:
     method: str = "taubin"        # ours: "taubin" (no shrinkage) or "laplacian" (volume-rescaled)
     pass_band: float = 0.05       # ours: Taubin k_PB = 1/lamb - 1/nu
     guard: bool = True            # ours: revert smoothing locally where it made faces intersect
-    despike_deg: float = 35.0     # ours: flatten faces turned more than this against their neighbours (0: off)
+    despike_deg: float = 0.0      # ours, opt-in (35 tried): flatten faces turned more than this against their
+                                  # neighbours (0: off); on 4 kept meshes it lowered the B-Rep's Hausdorff
+                                  # distance on 2 and raised it on 2 (docs/reconstruct.md, "Kinks")
     despike_steps: int = 8        # ours: at most this many umbrella steps on them (smoothing.despike)
     despike_lamb: float = 0.5     # ours: their step factor
 

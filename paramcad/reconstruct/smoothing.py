@@ -40,7 +40,12 @@ worst mesh vertices of that bracket's B-Rep (0.30-0.53 mm from their own patch's
 is a vertex of such a face, where a B-spline height field cannot bend enough.
 :func:`despike` takes umbrella steps on the vertices of those faces (and their 1-ring),
 measured again after each step, until none is left or the steps run out; the rest of the
-mesh does not move.
+mesh does not move. Opt-in (``SmoothingConfig.despike_deg``, 0 = off): on the same four
+2,048-point meshes with and without it (35 deg, 8 steps) the B-Rep's Hausdorff distance
+fell on two (knob 0.583 -> 0.296 mm, mounting bracket 0.531 -> 0.263 mm) and rose on two
+(flanged bracket 0.455 -> 0.920 mm, radome 0.842 -> 1.338 mm), and the count of faces over
+0.05 mm hardly moved (-12 % to +1 %): the kinks it leaves are sharp creases that 8 steps
+do not round, and the worst vertex moves with the patch layout (``docs/reconstruct.md``).
 
 Guard (ours): umbrella smoothing can fold a sliver triangle of the Poisson mesh
 through its neighbours (seen once in three seeds on the 2 mm shell at 25,000
