@@ -12,6 +12,7 @@ Pipeline of paper section II.D, one module per sub-stage::
                   opt-in: then the faces that still kink against their neighbours flattened (ours)
     snap.py       planar / cylindrical regions onto their primitives (ours, opt-in)
     optimise.py   Formulas 12-15 by gradient descent in torch (when targets given)
+    subdivide.py  Loop subdivision where faces bend more than the B-Rep tolerance allows (ours)
     checks.py     watertight + manifold (trimesh process=False, manifold3d),
                   outward, no self-intersections, near the input points
 
@@ -43,6 +44,7 @@ from paramcad.reconstruct.config import (
     ReconstructConfig,
     SmoothingConfig,
     SnapConfig,
+    SubdivisionConfig,
 )
 from paramcad.reconstruct.densify import densify_points
 from paramcad.reconstruct.handles import remove_small_handles
@@ -51,6 +53,7 @@ from paramcad.reconstruct.optimise import OptimiseTargets, optimise_mesh
 from paramcad.reconstruct.outliers import density_outlier_mask, validate_normals, validate_points
 from paramcad.reconstruct.poisson import close_small_holes, largest_component, screened_poisson
 from paramcad.reconstruct.smoothing import despike, kink_angles, smooth_mesh, untangle
+from paramcad.reconstruct.subdivide import edge_sagitta, subdivide_coarse
 from paramcad.reconstruct.snap import snap_to_primitives
 
 __all__ = [
@@ -60,6 +63,7 @@ __all__ = [
     "MeshResult",
     "NormalConfig",
     "OptimiseConfig",
+    "SubdivisionConfig",
     "OptimiseTargets",
     "OutlierConfig",
     "PoissonConfig",
@@ -76,6 +80,8 @@ __all__ = [
     "remove_small_handles",
     "screened_poisson",
     "smooth_mesh",
+    "subdivide_coarse",
+    "edge_sagitta",
     "despike",
     "kink_angles",
     "snap_to_primitives",
@@ -123,7 +129,8 @@ def reconstruct_mesh(
     counts, components, hole filling, ``inverted``: the surface came out inside
     out and its faces were turned), ``handles`` (genus before / after,
     loops cut, the loop limit in mm; or ``"skipped"``), ``optimise`` (initial/final terms,
-    iterations, converged; or ``"skipped"``), ``smoothing`` (method, ``despike``:
+    iterations, converged; or ``"skipped"``), ``subdivision`` (Loop subdivisions run, share
+    of edges bending more than the limit before / after, faces; or ``"skipped"``), ``smoothing`` (method, ``despike``:
     kinked faces before / after, steps, vertices moved, largest move in mm; guard:
     intersecting pairs found and vertices reverted), ``checks`` (see
     :func:`mesh_report`), ``seconds`` (per sub-stage and ``total``).
@@ -255,6 +262,15 @@ def reconstruct_mesh(
     else:
         report["optimise"] = "skipped"
     seconds["optimise"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    dc = config.subdivision
+    if dc.enabled:
+        v, f, report["subdivision"] = subdivide_coarse(v, f, dc.max_sagitta, dc.max_share, dc.max_faces,
+                                                       dc.max_iterations)
+    else:
+        report["subdivision"] = "skipped"
+    seconds["subdivision"] = time.perf_counter() - t
 
     t = time.perf_counter()
     cc = config.checks

@@ -30,6 +30,7 @@ __all__ = [
     "SmoothingConfig",
     "SnapConfig",
     "OptimiseConfig",
+    "SubdivisionConfig",
     "CheckConfig",
     "ReconstructConfig",
 ]
@@ -194,6 +195,25 @@ class CheckConfig:
 
 
 @dataclass(frozen=True)
+class SubdivisionConfig:
+    """Loop subdivision of a mesh too coarse for the B-Rep tolerance, :mod:`paramcad.reconstruct.subdivide` (ours)."""
+
+    enabled: bool = True
+    max_sagitta: float = 0.025    # ours: mm, half the B-Rep's 0.05 mm: the bend between two faces allowed
+    max_share: float = 0.01       # ours: subdivide while more than this share of the edges bend more
+    max_faces: int = 600_000      # ours: no subdivision past this many faces (each one quadruples them)
+    max_iterations: int = 1       # ours
+
+    def __post_init__(self) -> None:
+        from paramcad.errors import SpecError
+
+        if not (self.max_sagitta > 0 and 0 <= self.max_share < 1 and self.max_faces > 0 and self.max_iterations >= 0):
+            raise SpecError(f"SubdivisionConfig: need max_sagitta > 0 mm, 0 <= max_share < 1, max_faces > 0 and "
+                            f"max_iterations >= 0, got {self.max_sagitta}, {self.max_share}, {self.max_faces}, "
+                            f"{self.max_iterations}")
+
+
+@dataclass(frozen=True)
 class ReconstructConfig:
     """All sub-stages of points -> watertight mesh."""
 
@@ -206,4 +226,5 @@ class ReconstructConfig:
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     snap: SnapConfig = field(default_factory=SnapConfig)
     optimise: OptimiseConfig = field(default_factory=OptimiseConfig)
+    subdivision: SubdivisionConfig = field(default_factory=SubdivisionConfig)
     checks: CheckConfig = field(default_factory=CheckConfig)
