@@ -164,9 +164,8 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     from paramcad.io.step import read_step, step_uncertainty, write_step
     from paramcad.metrics import sampling_floor_mesh
     from paramcad.reconstruct import reconstruct_mesh
-    from paramcad.sampling import sample_surface, tessellate
-
     from paramcad.benchmarks.provenance import run_info
+    from paramcad.sampling import sample_surface, tessellate
 
     rec: dict[str, Any] = {"family": family, "seed": seed, "points": n_points, "given_normals": given_normals,
                            "mesh_only": mesh_only, "densify": densify, "run": run_info(),
@@ -229,7 +228,8 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     r = brep.report
     rec.update(valid_solid=bool(r.valid and r.closed and r.n_solids == 1 and r.n_free_edges == 0),
                hausdorff=float(r.hausdorff), hausdorff_ok=bool(r.hausdorff <= r.tolerance), met=bool(r.met),
-               n_patches=r.n_patches, patches_over=r.patches_over_tolerance, n_planes=r.n_planes, n_cylinders=r.n_cylinders, n_bspline=r.n_bspline,
+               n_patches=r.n_patches, patches_over=r.patches_over_tolerance, n_planes=r.n_planes,
+               n_cylinders=r.n_cylinders, n_bspline=r.n_bspline,
                volume_error=float(r.volume_error), area_error=float(r.area_error), rounds=r.rounds,
                step_healed=bool(r.step_healed),
                brep_stages={k: float(getattr(r.seconds, k)) for k in ("segment", "fit", "assemble", "check")})

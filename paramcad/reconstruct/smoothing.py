@@ -126,17 +126,13 @@ def untangle(
     Returns (vertices, info) with info keys ``intersecting_pairs`` (found after
     smoothing), ``reverted_vertices`` and ``rounds``.
     """
-    from scipy.sparse import coo_matrix
-
     from paramcad.reconstruct.checks import self_intersecting_pairs
 
     f = np.asarray(faces, dtype=np.int64)
     v = np.array(after, dtype=np.float64)
     b = np.asarray(before, dtype=np.float64)
     nv = v.shape[0]
-    rows = np.repeat(f, 3, axis=1).ravel()
-    cols = np.tile(f, (1, 3)).ravel()
-    adj = coo_matrix((np.ones(rows.size, dtype=bool), (rows, cols)), shape=(nv, nv)).tocsr()
+    adj = _vertex_adjacency(f, nv)
     reverted = np.zeros(nv, dtype=bool)
     info = {"intersecting_pairs": 0, "reverted_vertices": 0, "rounds": 0}
     for r in range(rounds + 1):
@@ -149,7 +145,7 @@ def untangle(
         bad = np.zeros(nv, dtype=bool)
         bad[np.unique(f[pairs.ravel()])] = True
         for _ in range(r + 1):
-            bad = bad | (adj @ bad)
+            bad = bad | ((adj @ bad.astype(np.float64)) > 0)
         if r == rounds:
             bad[:] = True
         reverted |= bad
