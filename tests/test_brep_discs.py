@@ -295,3 +295,29 @@ def test_unfold_cuts_a_fold_into_discs_facing_one_way():
     pieces = np.unique(out.labels[half == 0])
     assert len(pieces) >= 2 and not len(folded_patches(topo, out.labels, pieces))
     assert out.locked is not None and out.locked[half == 0].all()
+
+
+def test_refinement_leaves_the_other_patches_as_they_were():
+    """refine_segmentation splits the requested patch and moves faces only between the
+    patches that hold its faces: every patch that does not border it keeps exactly its
+    faces (so its border curves and surface are not fitted again). On a noisy sphere the
+    border smoothing and the disc loop, run over the whole mesh, moved faces everywhere."""
+    from paramcad.brep.segment import refine_segmentation, segment
+
+    m = trimesh.creation.icosphere(subdivisions=5, radius=30.0)
+    rng = np.random.default_rng(3)
+    v = np.asarray(m.vertices, dtype=np.float64)
+    v *= (1.0 + 0.004 * rng.standard_normal(len(v)))[:, None]  # radial noise, 0.12 mm rms
+    topo = mesh_topology(v, np.asarray(m.faces, dtype=np.int64))
+    cfg = BRepConfig(min_patches=60, max_patches=400)
+    seg = segment(topo, cfg)
+    n_f = np.bincount(seg.labels, minlength=seg.n_patches)
+    q = int(np.argmax(n_f))
+    new = refine_segmentation(topo, seg, cfg, split=[q], limit=False)
+    assert new.n_patches >= seg.n_patches + 1
+    assert len(np.unique(new.labels[seg.labels == q])) >= 2
+    near = {q} | {b.left for b in seg.borders if b.right == q} | {b.right for b in seg.borders if b.left == q}
+    before = {tuple(f) for p, f in enumerate(seg.patch_faces()) if p not in near}
+    after = {tuple(f) for f in new.patch_faces()}
+    assert before <= after
+    assert patch_is_disc(topo, new.labels).all()

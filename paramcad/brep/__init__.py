@@ -54,7 +54,7 @@ from paramcad.brep.fit import Geometry, fit_geometry
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
 from paramcad.brep.folds import folded_patches
 from paramcad.brep.roundtrip import RoundTrip, healed_solid, patches_at, step_round_trip
-from paramcad.brep.segment import Segmentation, refine_segmentation, segment
+from paramcad.brep.segment import Segmentation, refine_segmentation, scale_normals, segment
 from paramcad.errors import GeometryError
 
 log = logging.getLogger("paramcad.brep")
@@ -145,9 +145,10 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     worst_prev, n_over_prev = np.inf, 1 << 62  # largest patch bound and patches over it before the last split round
     h_prev, n_miss_prev = np.inf, 1 << 62  # Hausdorff distance and faces over it before the last face split
     best: tuple[Any, ...] | None = None
-    surface_cache: dict[bytes, Any] = {}  # border curves and patch surfaces by their inputs, across rounds
+    surface_cache: dict[Any, Any] = {}  # border curves and patch surfaces by their inputs, across rounds
     repaired = np.zeros(len(f), dtype=bool)  # faces of the patches an earlier round found invalid
     round_trip: tuple[BuiltSolid, RoundTrip] | None = None  # the last solid sent through STEP, and what came back
+    scaled: list[np.ndarray] = []  # the scale-averaged face normals, once (for every refinement)
 
     def refined(patches: np.ndarray, split_analytic: bool = False, repair: bool = False,
                 dissolve: np.ndarray | None = None, unfold: np.ndarray | None = None) -> Segmentation | None:
@@ -161,8 +162,10 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         if not repair and (rounds - repairs >= config.max_rounds or seg.n_patches >= cap):
             return None
         t0 = time.perf_counter()
+        if not scaled:
+            scaled.append(scale_normals(topo, config.normal_scale))
         new = _refine(topo, seg, patches, config, split_analytic, limit=not repair, cap=cap, lock=repair,
-                      dissolve=dissolve, unfold=unfold)
+                      dissolve=dissolve, unfold=unfold, normals=scaled[0])
         sec["segment"] += time.perf_counter() - t0
         if new is seg or (new.n_patches > cap and not repair):
             return None
@@ -350,7 +353,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
 def _refine(
     topo: Any, seg: Segmentation, patches: np.ndarray, config: BRepConfig, split_analytic: bool = False,
     limit: bool = True, cap: int | None = None, lock: bool = False, dissolve: np.ndarray | None = None,
-    unfold: np.ndarray | None = None,
+    unfold: np.ndarray | None = None, normals: np.ndarray | None = None,
 ) -> Segmentation:
     """Split the free-form patches among ``patches`` and turn analytic ones free-form
     (or split them too, with ``split_analytic``); with ``limit`` at most up to ``cap``
@@ -366,7 +369,9 @@ def _refine(
     try:
         if split_analytic:
             return refine_segmentation(topo, seg, config, split=np.setdiff1d(patches, np.union1d(dissolve, unfold)),
-                                       limit=limit, cap=cap, lock=lock, dissolve=dissolve, unfold=unfold)
-        return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit, cap=cap, lock=lock)
+                                       limit=limit, cap=cap, lock=lock, dissolve=dissolve, unfold=unfold,
+                                       normals=normals)
+        return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit, cap=cap, lock=lock,
+                                   normals=normals)
     except GeometryError:
         return seg

@@ -346,7 +346,8 @@ def wire_crossings(
     """Pairs of border ids whose curves cross in the parameter plane of a face they bound
     (``(b, b)``: a curve that crosses itself there; :func:`face_crossings`).
 
-    ``cache`` : each face's pairs by its frame and its curves (poles and knots), across calls.
+    ``cache`` : each face's pairs by its frame and its curves (poles and knots, in loop
+    order; not the border ids, which a refinement renumbers), across calls.
     """
     out: set[tuple[int, int]] = set()
     xyz: dict[int, np.ndarray] = {}  # every border bounds two faces: evaluate it once
@@ -361,16 +362,16 @@ def wire_crossings(
             for a in (fg.origin, fg.e1, fg.e2, fg.normal, fg.radius):
                 h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
             for b in ids:
-                h.update(np.int64(b).tobytes() + curves[b].poles.tobytes() + curves[b].knots.tobytes())
+                h.update(np.int64(ids.index(b)).tobytes() + curves[b].poles.tobytes() + curves[b].knots.tobytes())
             key = h.digest()
-            if key in cache:
-                out |= cache[key]
+            if key in cache:  # pairs by loop position
+                out |= {(min(ids[i], ids[j]), max(ids[i], ids[j])) for i, j in cache[key]}
                 continue
         for b in ids:
             if b not in xyz:
                 xyz[b] = curves[b](_CROSS_T)
         pairs = face_crossings(fg, ids, curves, xyz)
         if cache is not None:
-            cache[key] = frozenset(pairs)
+            cache[key] = frozenset((ids.index(a), ids.index(b)) for a, b in pairs)
         out |= pairs
     return out

@@ -72,7 +72,9 @@ class BRepConfig:
     boundary_weight : weight of the shared border curves in a patch's surface fit.
     accept_fraction : a fit is accepted when its bound is <= accept_fraction * tolerance.
     curve_pole_spacing : border curves get about one pole per this length.
-    max_rounds : split-and-refit rounds for patches that miss the tolerance.
+    max_rounds : split-and-refit rounds for patches that miss the tolerance. 8 since a
+        round refits only what it changed (session 16: ~10-25 s a round on 2,048-point
+        meshes of 400,000 faces, 60-90 s before); 4 before.
     repair_rounds : further rounds that split faces BRepCheck rejects, or merge them
         into a neighbour (a valid solid comes first: on a 2,048-point device shell the
         rounds for the tolerance used up ``max_rounds`` while the repairs had taken 12
@@ -116,7 +118,7 @@ class BRepConfig:
     boundary_weight: float = 10.0
     accept_fraction: float = 0.8
     curve_pole_spacing: float = 3.0
-    max_rounds: int = 4
+    max_rounds: int = 8
     repair_rounds: int = 6
     check_samples: int = 40_000
     step_check: bool = True

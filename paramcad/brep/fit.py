@@ -214,9 +214,19 @@ def _bspline_face(
     return FaceGeometry("bspline", c, e1, e2, n, -1, field=best[1], bound=best[0])
 
 
-def _curve_samples(cf: CurveFit, length: float, step: float = 0.5) -> np.ndarray:
+def _curve_samples(cf: CurveFit, length: float, step: float = 0.5, cache: dict[Any, Any] | None = None) -> np.ndarray:
+    """About one point per ``step`` mm of the curve (9 to 201), (m + 1, 3).
+
+    ``cache``: by the curve object (which the entry keeps alive, so its id is not reused).
+    """
     m = int(max(8, min(200, np.ceil(length / step))))
-    return cf(np.linspace(0.0, 1.0, m + 1))
+    key = ("samples", id(cf), m)
+    if cache is not None and key in cache:
+        return cache[key][1]
+    x = cf(np.linspace(0.0, 1.0, m + 1))
+    if cache is not None:
+        cache[key] = (cf, x)
+    return x
 
 
 def _frame_face(topo: MeshTopology, faces: np.ndarray) -> FaceGeometry:
@@ -320,7 +330,7 @@ def fit_geometry(
     config: BRepConfig,
     max_repairs: int = 6,
     edge_levels: dict[int, int] | None = None,
-    cache: dict[bytes, Any] | None = None,
+    cache: dict[Any, Any] | None = None,
 ) -> Geometry:
     """Corners, border curves and patch surfaces (module docstring, steps 1-4).
 
@@ -439,6 +449,15 @@ def fit_geometry(
         if models_of[b] or level[b] > 0 or len(curves[b].poles) < 2:
             continue
         cf = curves[b]
+        # the same curve between the same two surfaces moves the same way: by the objects,
+        # which come from ``cache`` and stay alive in the entry (a round refits a few patches)
+        mkey = ("middle", id(cf), id(out[bd.left]), id(out[bd.right]))
+        if cache is not None and mkey in cache:
+            if cache[mkey][3] is not None:
+                curves[b] = cache[mkey][3]
+                moved = True
+            continue
+        memo = (cf, out[bd.left], out[bd.right])
         n = len(cf.poles)
         k = max(16, 4 * n)
         s = np.linspace(0.0, 1.0, k + 1)
@@ -451,7 +470,11 @@ def fit_geometry(
             tan = (t0 / np.linalg.norm(t0), t1 / np.linalg.norm(t1))
         new = fit_curve(mid, s, n, cf.degree if n > 2 else 1, tangents=tan)
         if tan is not None and not _tangents_ok(new, tan):
+            if cache is not None:
+                cache[mkey] = memo + (None,)
             continue
+        if cache is not None:
+            cache[mkey] = memo + (new,)
         curves[b] = new
         moved = True
     if moved and wire_crossings(seg, frames, curves, cache):
@@ -482,14 +505,14 @@ def _fit_surfaces(
     curves: list[CurveFit],
     lengths: list[float],
     config: BRepConfig,
-    cache: dict[bytes, Any] | None = None,
+    cache: dict[Any, Any] | None = None,
 ) -> list[FaceGeometry]:
     out: list[FaceGeometry] = []
     for p in range(seg.n_patches):
         if frames[p].kind != "bspline":
             out.append(frames[p])
             continue
-        bnd = np.vstack([_curve_samples(curves[b], lengths[b]) for b, _ in seg.loops[p]])
+        bnd = np.vstack([_curve_samples(curves[b], lengths[b], cache=cache) for b, _ in seg.loops[p]])
         faces = np.asarray(faces_of[p], dtype=np.int64)
         key = hashlib.sha1(faces.tobytes() + np.ascontiguousarray(bnd).tobytes()
                            + np.ascontiguousarray(frames[p].normal, dtype=np.float64).tobytes()).digest()

@@ -449,13 +449,15 @@ def _unfold(
 
 def _smooth_borders(
     topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, iterations: int = 3,
-    locked: np.ndarray | None = None,
+    locked: np.ndarray | None = None, active: np.ndarray | None = None,
 ) -> np.ndarray:
     """Move a face to the patch that holds two of its three neighbours.
 
     Only between patches of the same primitive (or both free-form), so a
     border on an analytic region does not move off it. Removes the teeth of
     a border that follows mesh edges; run before :func:`_enforce`.
+    active : (F,) bool or None; faces move only between patches that hold an
+    active face (a refinement leaves the other patches as they were).
     """
     labels = labels.copy()
     for _ in range(iterations):
@@ -463,6 +465,9 @@ def _smooth_borders(
         own = labels
         cand = np.where(nb[:, 0] == nb[:, 1], nb[:, 0], np.where(nb[:, 1] == nb[:, 2], nb[:, 1], np.where(nb[:, 0] == nb[:, 2], nb[:, 0], own)))
         move = (cand != own) & (prim[cand] == prim[own])
+        if active is not None:
+            live = np.bincount(labels, weights=active, minlength=len(prim)) > 0
+            move &= live[own] & live[cand]
         if locked is not None:  # peeled disc pieces keep their faces and take none
             held = np.zeros(int(labels.max()) + 1, dtype=bool)
             held[labels[locked]] = True
@@ -482,12 +487,15 @@ def _enforce(
     weights: tuple[np.ndarray, np.ndarray, np.ndarray],
     normals: np.ndarray,
     locked: np.ndarray | None = None,
+    active: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The disc loop of step 4; returns labels, primitives per patch and the locked faces.
 
     A patch that is still no disc after 3 failed splits, or at round
     ``config.peel_round``, is cut into disc pieces (:func:`peel_discs`), which
-    are locked against merges from then on.
+    are locked against merges from then on. ``active`` : (F,) bool or None; only
+    patches that hold an active face are tested (a refinement: the others passed
+    the loop before and keep what it accepted then).
     """
     locked = np.zeros(len(labels), dtype=bool) if locked is None else locked.copy()
     tries: dict[tuple[int, int], int] = {}  # (first face, size) of a patch -> failed splits
@@ -513,6 +521,8 @@ def _enforce(
         if locked.any():  # peeled pieces are discs; their normal spread is what the cut left
             hopeless[labels[locked]] = True
         ok = disc & (spread | (prim >= 0) | hopeless)
+        if active is not None:
+            ok |= np.bincount(labels, weights=active, minlength=p) == 0
         bad = np.flatnonzero(~ok)
         cyl = [q for q in range(p) if prim[q] >= 0 and isinstance(primitives[prim[q]], Cylinder) and ok[q]]
         if cyl:
@@ -551,6 +561,7 @@ def _cut_folds(
     weights: tuple[np.ndarray, np.ndarray, np.ndarray],
     normals: np.ndarray,
     locked: np.ndarray,
+    active: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Step 4's last rule (``config.unfold_patches``): free-form patches that fold over
     their mean plane (:func:`folded_patches`) are cut by :func:`_unfold`, then the disc
@@ -563,12 +574,15 @@ def _cut_folds(
     """
     if not config.unfold_patches:
         return labels, prim, locked
-    fold = folded_patches(topo, labels, np.flatnonzero(prim < 0))
+    cand = prim < 0
+    if active is not None:  # a refinement: the other patches were cut before
+        cand &= np.bincount(labels, weights=active, minlength=len(prim)) > 0
+    fold = folded_patches(topo, labels, np.flatnonzero(cand))
     if not len(fold):
         return labels, prim, locked
     locked = locked.copy()
     labels, prim = _unfold(topo, labels, prim, fold, locked)
-    return _enforce(topo, labels, prim, primitives, config, weights, normals, locked)
+    return _enforce(topo, labels, prim, primitives, config, weights, normals, locked, active)
 
 
 def _peel(
@@ -818,6 +832,7 @@ def refine_segmentation(
     lock: bool = False,
     dissolve: np.ndarray | list[int] = (),
     unfold: np.ndarray | list[int] = (),
+    normals: np.ndarray | None = None,
 ) -> Segmentation:
     """Split patches in two and/or turn analytic patches into free-form ones, and/or merge
     patches whole into a neighbour (``dissolve``, :func:`_dissolve`), and/or cut folded
@@ -831,6 +846,14 @@ def refine_segmentation(
     patches are locked (:class:`Segmentation`), so that the disc loop cannot merge the
     halves back: on a 2,048-point bracket a thin strip of 30 triangles with 13 borders,
     whose wire crosses itself, came back whole after every repair split for 6 rounds.
+    ``normals`` : :func:`scale_normals` of the mesh at ``config.normal_scale``, if known
+    (the same every round).
+
+    Only the requested patches and what they touch change: border smoothing, the disc
+    loop and the fold cut run on the patches that hold one of their faces (the
+    others passed them before). Re-running them everywhere moved the faces of 2,800
+    of 3,600 untouched patches on a 2,048-point knob, so that nearly every border and
+    surface was fitted again each round.
     """
     weights = _edge_weights(topo, config)
     labels = seg.labels.copy()
@@ -844,6 +867,7 @@ def refine_segmentation(
     dissolve = np.setdiff1d(np.asarray(list(dissolve), dtype=np.int64), split)
     unfold = np.asarray(list(unfold), dtype=np.int64)
     unfold = unfold[prim[unfold] < 0] if len(unfold) else unfold
+    active = np.isin(labels, np.concatenate([split, dissolve, unfold, demote]))
     if len(unfold):  # the other requests by their faces: the cut relabels every patch
         old = labels
         labels, prim = _unfold(topo, labels, prim, unfold, locked)
@@ -863,9 +887,10 @@ def refine_segmentation(
             labels, prim = _dissolve(topo, labels, prim, dissolve, locked)
             split = np.unique(labels[split_faces])
         labels, prim = _split_patches(topo, labels, prim, split, config, weights)
-    labels = _smooth_borders(topo, labels, prim, locked=locked)
-    normals = scale_normals(topo, config.normal_scale)
-    labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights, normals, locked)
-    labels, prim, locked = _cut_folds(topo, labels, prim, primitives, config, weights, normals, locked)
+    labels = _smooth_borders(topo, labels, prim, locked=locked, active=active)
+    if normals is None:
+        normals = scale_normals(topo, config.normal_scale)
+    labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights, normals, locked, active)
+    labels, prim, locked = _cut_folds(topo, labels, prim, primitives, config, weights, normals, locked, active)
     corners, borders, loops = extract_borders(topo, labels)
     return Segmentation(labels, prim, tuple(primitives), corners, borders, loops, locked)
