@@ -321,3 +321,28 @@ def test_refinement_leaves_the_other_patches_as_they_were():
     after = {tuple(f) for f in new.patch_faces()}
     assert before <= after
     assert patch_is_disc(topo, new.labels).all()
+
+
+def test_a_sliver_cut_off_by_a_split_goes_to_a_neighbour_not_back():
+    """_shed_slivers: the piece of a split patch under min_patch_faces joins the neighbour
+    it shares most edges with among the other patches, not its sibling (merged back into
+    the sibling the split would undo itself)."""
+    import importlib
+    import sys
+
+    importlib.import_module("paramcad.brep")
+    S = sys.modules["paramcad.brep.segment"]
+    topo, cfg, seg = _sphere_segmentation()
+    f, q, r = _border_face(topo, seg.labels)
+    parent = np.flatnonzero(seg.labels == q)
+    labels = seg.labels.copy()
+    labels[f] = seg.n_patches  # the split's sliver: one face on the border with r
+    prim = np.concatenate([seg.patch_primitive, [seg.patch_primitive[q]]])
+    out, prim_out = S._shed_slivers(topo, labels, prim, [parent], cfg.min_patch_faces, np.zeros(len(labels), bool))
+    assert len(prim_out) == seg.n_patches
+    assert out[f] == out[np.flatnonzero(seg.labels == r)[0]]  # joined r
+    assert len(np.unique(out[parent])) == 2 and (out == out[f]).sum() == (seg.labels == r).sum() + 1
+    # a sliver with no other free neighbour of its kind stays (nothing to give it to)
+    alone, _ = S._shed_slivers(topo, labels, prim, [np.arange(len(labels))], cfg.min_patch_faces,
+                               np.zeros(len(labels), bool))
+    assert np.array_equal(alone, labels)

@@ -563,6 +563,23 @@ def test_surface_cache_returns_the_same_fits(sphere_parts):
             assert np.array_equal(a.curve.poles, x.curve.poles) and np.array_equal(a.curve.knots, x.curve.knots)
 
 
+def test_build_solid_cache_gives_the_same_edges(sphere_parts):
+    """build_solid with a cache (the pcurves and gaps of one fit's builds) gives the edge
+    tolerances it gives without, and a second build from the filled cache adds nothing."""
+    from paramcad.brep.assemble import build_solid
+
+    topo, seg, geo = sphere_parts
+    plain = build_solid(seg, geo)
+    cache: dict = {}
+    first = build_solid(seg, geo, cache=cache)
+    n = len(cache)
+    assert n == 2 * len(seg.borders)
+    again = build_solid(seg, geo, cache=cache)
+    assert len(cache) == n
+    assert np.array_equal(plain.edge_tolerances, first.edge_tolerances)
+    assert np.array_equal(first.edge_tolerances, again.edge_tolerances)
+
+
 def test_wire_crossings_cache_follows_the_curves(sphere_parts):
     """A planted crossing is found with and without the cache, and the cache does not hide a changed curve."""
     topo, seg, geo = sphere_parts
@@ -643,9 +660,9 @@ def test_a_face_that_stays_invalid_is_merged_not_split_again(monkeypatch):
 
     real_build = B.build_solid
 
-    def spy_build(seg, geo):
+    def spy_build(seg, geo, **kw):
         state["seg"] = seg
-        return real_build(seg, geo)
+        return real_build(seg, geo, **kw)
 
     monkeypatch.setattr(B, "_invalid_faces", fake_invalid)
     monkeypatch.setattr(B, "_refine", spy_refine)
@@ -692,9 +709,9 @@ def test_a_folded_invalid_face_is_cut_by_its_facing_sides(monkeypatch):
 
     real_build = B.build_solid
 
-    def spy_build(seg, geo):
+    def spy_build(seg, geo, **kw):
         state["seg"] = seg
-        return real_build(seg, geo)
+        return real_build(seg, geo, **kw)
 
     monkeypatch.setattr(B, "_invalid_faces", planted_invalid)
     monkeypatch.setattr(B, "_refine", spy_refine)

@@ -213,7 +213,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                 seg, levels, worst_prev, n_over_prev = new, {}, worst, len(over)
                 continue
         t = time.perf_counter()
-        built = build_solid(seg, geo)
+        built = build_solid(seg, geo, cache=surface_cache)
         bad_faces = _invalid_faces(built)
         sec["assemble"] += time.perf_counter() - t
         if bad_faces:

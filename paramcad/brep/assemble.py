@@ -131,8 +131,13 @@ def _patch_groups(seg: Segmentation) -> np.ndarray:
     return connected_components(g, directed=False)[1]
 
 
-def build_solid(seg: Segmentation, geo: Geometry) -> BuiltSolid:
-    """Assemble the OCP solid from shared vertices, edges and faces (see the module docstring)."""
+def build_solid(seg: Segmentation, geo: Geometry, cache: dict[Any, Any] | None = None) -> BuiltSolid:
+    """Assemble the OCP solid from shared vertices, edges and faces (see the module docstring).
+
+    ``cache`` : each border's pcurve and gap on a face by the curve and face objects (from
+    :func:`~paramcad.brep.fit.fit_geometry`'s cache; the entry keeps them alive), across
+    the builds of one fit: the gaps were two thirds of a build.
+    """
     from OCP.BRep import BRep_Builder
     from OCP.TopAbs import TopAbs_FORWARD, TopAbs_REVERSED
     from OCP.TopoDS import TopoDS_Edge, TopoDS_Face, TopoDS_Shell, TopoDS_Solid, TopoDS_Vertex, TopoDS_Wire
@@ -150,11 +155,21 @@ def build_solid(seg: Segmentation, geo: Geometry) -> BuiltSolid:
     t = np.linspace(0.0, 1.0, 61)
     etol = np.zeros(len(geo.edges))
     pcs: list[tuple[CurveFit, CurveFit]] = []
+
+    def on_face(fg: FaceGeometry, cf: CurveFit) -> tuple[CurveFit, float]:
+        key = ("pcurve", id(fg), id(cf))
+        if cache is not None and key in cache:
+            return cache[key][2:]
+        pc, _ = _pcurve(fg, cf)
+        gap = _edge_gap(fg, cf, pc, t)
+        if cache is not None:
+            cache[key] = (fg, cf, pc, gap)
+        return pc, gap
+
     for i, (eg, bd) in enumerate(zip(geo.edges, seg.borders)):
-        pl, _ = _pcurve(geo.faces[bd.left], eg.curve)
-        pr, _ = _pcurve(geo.faces[bd.right], eg.curve)
-        gap = max(_edge_gap(geo.faces[bd.left], eg.curve, pl, t), _edge_gap(geo.faces[bd.right], eg.curve, pr, t))
-        etol[i] = max(1e-6, 1.25 * gap + 1e-6)
+        pl, gl = on_face(geo.faces[bd.left], eg.curve)
+        pr, gr = on_face(geo.faces[bd.right], eg.curve)
+        etol[i] = max(1e-6, 1.25 * max(gl, gr) + 1e-6)
         pcs.append((pl, pr))
     vtol = np.full(len(geo.corner_points), 1e-6)
     for i, eg in enumerate(geo.edges):

@@ -478,6 +478,45 @@ def _smooth_borders(
     return labels
 
 
+def _shed_slivers(
+    topo: MeshTopology, labels: np.ndarray, prim: np.ndarray, parts: list[np.ndarray], min_faces: int,
+    locked: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Give the pieces of a split that came out under ``min_faces`` faces to a neighbour
+    of the same kind that is not a piece of the same patch (most shared edges first).
+
+    parts : the faces of every patch that was split. The crease-weighted 2-means cuts
+    off the few faces across a crease (the farthest seed), which is what keeps such a
+    patch over its bound; merged back as a small patch they rejoined their sibling and
+    the split undid itself: the last four patches over 0.05 mm of a 2,048-point knob
+    (9-32 faces, cut 7+2, 31+1, 23+2, 12+2) for three rounds.
+    Returns compact labels and primitives.
+    """
+    if not parts:
+        return labels, prim
+    labels = labels.copy()
+    n_f = np.bincount(labels, minlength=len(prim))
+    held = np.bincount(labels, weights=locked, minlength=len(prim)) > 0
+    moved = False
+    for faces in parts:
+        pieces = np.unique(labels[faces])
+        if len(pieces) < 2:
+            continue
+        for q in pieces[n_f[pieces] < min_faces]:
+            own = np.flatnonzero(labels == q)
+            nb = labels[topo.twin_face[own]].reshape(-1)
+            nb = nb[~np.isin(nb, pieces) & (prim[nb] == prim[q]) & ~held[nb]]
+            if not len(nb):
+                continue
+            cand, cnt = np.unique(nb, return_counts=True)
+            r = int(cand[np.argmax(cnt)])
+            labels[own] = r
+            n_f[r] += len(own)
+            n_f[q] = 0
+            moved = True
+    return _relabel_with(labels, prim) if moved else (labels, prim)
+
+
 def _enforce(
     topo: MeshTopology,
     labels: np.ndarray,
@@ -886,8 +925,12 @@ def refine_segmentation(
             split_faces = np.isin(labels, split)
             labels, prim = _dissolve(topo, labels, prim, dissolve, locked)
             split = np.unique(labels[split_faces])
+        parts = [np.flatnonzero(labels == q) for q in split]
         labels, prim = _split_patches(topo, labels, prim, split, config, weights)
+    else:
+        parts = []
     labels = _smooth_borders(topo, labels, prim, locked=locked, active=active)
+    labels, prim = _shed_slivers(topo, labels, prim, parts, config.min_patch_faces, locked)
     if normals is None:
         normals = scale_normals(topo, config.normal_scale)
     labels, prim, locked = _enforce(topo, labels, prim, primitives, config, weights, normals, locked, active)
