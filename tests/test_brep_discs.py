@@ -103,7 +103,9 @@ def test_peel_gives_discs_for_any_face_set(seed, size):
 def test_enforce_peels_a_patch_that_stays_an_annulus():
     """A planted annulus patch under peel_round=0 is cut at once; the pieces are locked
     and no later merge of the disc loop glues them back."""
-    seg_mod = __import__("paramcad.brep.segment", fromlist=["_enforce"])
+    from paramcad.brep.cells import edge_weights, scale_normals
+    from paramcad.brep.validity import DiscRules, enforce_discs
+
     topo = _torus_topo()
     band = _ring_band(topo, 12.0)
     c = topo.vertices[topo.faces].mean(axis=1)
@@ -111,13 +113,14 @@ def test_enforce_peels_a_patch_that_stays_an_annulus():
     labels[band] = 2  # two big patches (each an annulus too) and the planted small band
     prim = np.full(3, -1, dtype=np.int64)
     cfg = BRepConfig(peel_round=0, min_patch_faces=4)
-    weights = seg_mod._edge_weights(topo, cfg)
-    normals = seg_mod.scale_normals(topo, cfg.normal_scale)
-    new, new_prim, locked = seg_mod._enforce(topo, labels, prim, [], cfg, weights, normals)
+    weights = edge_weights(topo, cfg)
+    normals = scale_normals(topo, cfg.normal_scale)
+    rules = DiscRules(topo, [], cfg, weights, normals)
+    new, new_prim, locked = enforce_discs(rules, labels, prim)
     assert patch_is_disc(topo, new).all()
     assert locked.any() and len(new_prim) == int(new.max()) + 1
     # a second pass keeps the locked pieces as they are
-    again, _, locked2 = seg_mod._enforce(topo, new, new_prim, [], cfg, weights, normals, locked)
+    again, _, locked2 = enforce_discs(rules, new, new_prim, locked)
     assert np.array_equal(locked, locked2)
     for q in np.unique(new[locked]):
         faces = np.flatnonzero(new == q)
@@ -133,7 +136,8 @@ def test_round_settings_are_validated(name):
 def test_repair_split_is_locked_and_stays_split():
     """refine_segmentation(lock=True) (the repair of invalid faces) locks the halves of a
     split patch; a later refinement of other patches does not merge them back."""
-    from paramcad.brep.segment import refine_segmentation, segment
+    from paramcad.brep.refine import refine_segmentation
+    from paramcad.brep.segment import segment
 
     m = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
     topo = mesh_topology(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
@@ -177,11 +181,11 @@ def _border_face(topo, labels):
 
 
 def test_dissolve_gives_a_tiny_patch_to_the_right_neighbour():
-    """_dissolve (the repair of invalid faces too small to split): a one-face patch on a
+    """dissolve_patches (the repair of invalid faces too small to split): a one-face patch on a
     border goes to the neighbour it shares more edges with, free-form neighbours first and
     unlocked before locked ones; the merged patch is locked, and an analytic neighbour
     of another primitive turns free-form."""
-    from paramcad.brep.segment import _dissolve
+    from paramcad.brep.validity import dissolve_patches
 
     topo, _, seg = _sphere_segmentation()
     f, own, other = _border_face(topo, seg.labels)
@@ -191,7 +195,7 @@ def test_dissolve_gives_a_tiny_patch_to_the_right_neighbour():
     prim = np.full(seg.n_patches + 1, -1, dtype=np.int64)
     nothing = np.zeros(len(labels), dtype=bool)
     first_of = lambda lab, p: lab[np.flatnonzero(seg.labels == p)[0]]  # noqa: E731
-    new, new_prim = _dissolve(topo, labels, prim, planted, nothing.copy())
+    new, new_prim = dissolve_patches(topo, labels, prim, planted, nothing.copy())
     # back where it came from (2 shared edges against 1): the partition is the segmentation's again
     assert len(new_prim) == seg.n_patches
     assert len(np.unique(np.column_stack([new, seg.labels]), axis=0)) == seg.n_patches
@@ -200,7 +204,7 @@ def test_dissolve_gives_a_tiny_patch_to_the_right_neighbour():
     locked = nothing.copy()
     locked[seg.labels == own] = True
     locked[f] = False
-    new1, _ = _dissolve(topo, labels, prim, planted, locked)
+    new1, _ = dissolve_patches(topo, labels, prim, planted, locked)
     assert new1[f] == first_of(new1, other)
     # the merged patch is locked, all of it (the disc loop would split it again)
     assert locked[new1 == new1[f]].all() and locked.sum() == (seg.labels == own).sum() - 1 + (new1 == new1[f]).sum()
@@ -208,17 +212,17 @@ def test_dissolve_gives_a_tiny_patch_to_the_right_neighbour():
     locked = nothing.copy()
     locked[np.isin(seg.labels, [own, other])] = True
     locked[f] = False
-    new1, _ = _dissolve(topo, labels, prim, planted, locked)
+    new1, _ = dissolve_patches(topo, labels, prim, planted, locked)
     assert new1[f] == first_of(new1, own) and locked[f]
     # the own patch analytic, the other free-form: it goes to the free-form one
     prim2 = prim.copy()
     prim2[own] = 0
-    new2, prim_new2 = _dissolve(topo, labels, prim2, planted, nothing.copy())
+    new2, prim_new2 = dissolve_patches(topo, labels, prim2, planted, nothing.copy())
     assert new2[f] == first_of(new2, other) and prim_new2[first_of(new2, own)] == 0
     # both analytic, of other primitives: more shared edges wins, and the merged patch is free-form
     prim3 = prim.copy()
     prim3[own], prim3[other] = 0, 1
-    new3, prim_new3 = _dissolve(topo, labels, prim3, planted, nothing.copy())
+    new3, prim_new3 = dissolve_patches(topo, labels, prim3, planted, nothing.copy())
     assert new3[f] == first_of(new3, own) and prim_new3[first_of(new3, own)] == -1
 
 
@@ -226,7 +230,8 @@ def test_repair_merges_a_patch_too_small_to_split():
     """refine_segmentation(dissolve=[q]) on a planted 6-face patch q (under the
     2 * min_patch_faces a split needs): the patch is gone, its faces joined a neighbour,
     every patch is a disc; asked to split it instead, the 6 faces stay a patch."""
-    from paramcad.brep.segment import Segmentation, extract_borders, refine_segmentation
+    from paramcad.brep.refine import refine_segmentation
+    from paramcad.brep.segment import Segmentation, extract_borders
 
     topo, cfg, seg = _sphere_segmentation()
     f, own, _ = _border_face(topo, seg.labels)
@@ -271,15 +276,17 @@ def test_folded_patches_finds_a_cap_past_the_equator():
 
 
 def test_unfold_cuts_a_fold_into_discs_facing_one_way():
-    """_unfold cuts the folded cap into the pieces facing towards (polar < 90 deg) and away
+    """cut_patches_by_side cuts the folded cap into the pieces facing towards (polar < 90 deg) and away
     from its mean normal and locks them; refine_segmentation(unfold=...) then makes every
     piece a disc and none of them folds."""
     from paramcad.brep.folds import folded_patches
-    from paramcad.brep.segment import Segmentation, _unfold, extract_borders, refine_segmentation
+    from paramcad.brep.refine import refine_segmentation
+    from paramcad.brep.segment import Segmentation, extract_borders
+    from paramcad.brep.validity import cut_patches_by_side
 
     topo, labels, polar = _folded_cap()
     locked = np.zeros(len(labels), dtype=bool)
-    new, prim = _unfold(topo, labels, np.array([-1, -1]), np.array([0]), locked)
+    new, prim = cut_patches_by_side(topo, labels, np.array([-1, -1]), np.array([0]), locked)
     assert len(prim) >= 3 and (prim == -1).all()  # (+ faces exactly at 90 deg, cut again)
     cap = labels == 0
     towards, away = np.unique(new[cap & (polar < 89.0)]), np.unique(new[cap & (polar > 91.0)])
@@ -302,7 +309,8 @@ def test_refinement_leaves_the_other_patches_as_they_were():
     patches that hold its faces: every patch that does not border it keeps exactly its
     faces (so its border curves and surface are not fitted again). On a noisy sphere the
     border smoothing and the disc loop, run over the whole mesh, moved faces everywhere."""
-    from paramcad.brep.segment import refine_segmentation, segment
+    from paramcad.brep.refine import refine_segmentation
+    from paramcad.brep.segment import segment
 
     m = trimesh.creation.icosphere(subdivisions=5, radius=30.0)
     rng = np.random.default_rng(3)
@@ -324,25 +332,22 @@ def test_refinement_leaves_the_other_patches_as_they_were():
 
 
 def test_a_sliver_cut_off_by_a_split_goes_to_a_neighbour_not_back():
-    """_shed_slivers: the piece of a split patch under min_patch_faces joins the neighbour
+    """shed_slivers: the piece of a split patch under min_patch_faces joins the neighbour
     it shares most edges with among the other patches, not its sibling (merged back into
     the sibling the split would undo itself)."""
-    import importlib
-    import sys
+    from paramcad.brep.validity import shed_slivers
 
-    importlib.import_module("paramcad.brep")
-    S = sys.modules["paramcad.brep.segment"]
     topo, cfg, seg = _sphere_segmentation()
     f, q, r = _border_face(topo, seg.labels)
     parent = np.flatnonzero(seg.labels == q)
     labels = seg.labels.copy()
     labels[f] = seg.n_patches  # the split's sliver: one face on the border with r
     prim = np.concatenate([seg.patch_primitive, [seg.patch_primitive[q]]])
-    out, prim_out = S._shed_slivers(topo, labels, prim, [parent], cfg.min_patch_faces, np.zeros(len(labels), bool))
+    out, prim_out = shed_slivers(topo, labels, prim, [parent], cfg.min_patch_faces, np.zeros(len(labels), bool))
     assert len(prim_out) == seg.n_patches
     assert out[f] == out[np.flatnonzero(seg.labels == r)[0]]  # joined r
     assert len(np.unique(out[parent])) == 2 and (out == out[f]).sum() == (seg.labels == r).sum() + 1
     # a sliver with no other free neighbour of its kind stays (nothing to give it to)
-    alone, _ = S._shed_slivers(topo, labels, prim, [np.arange(len(labels))], cfg.min_patch_faces,
+    alone, _ = shed_slivers(topo, labels, prim, [np.arange(len(labels))], cfg.min_patch_faces,
                                np.zeros(len(labels), bool))
     assert np.array_equal(alone, labels)

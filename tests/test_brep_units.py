@@ -24,7 +24,8 @@ from paramcad.brep.bspline import (
 from paramcad.brep.assemble import _occ_curve2d, _occ_curve3d, _occ_surface, _pcurve
 from paramcad.brep.fit import fit_geometry, wire_crossings
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
-from paramcad.brep.segment import extract_borders, gauss_map_areas, patch_is_disc, scale_normals, segment
+from paramcad.brep.cells import gauss_map_areas, scale_normals
+from paramcad.brep.segment import extract_borders, patch_is_disc, segment
 from paramcad.errors import GeometryError
 
 

@@ -54,7 +54,9 @@ from paramcad.brep.fit import Geometry, fit_geometry
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
 from paramcad.brep.folds import folded_patches
 from paramcad.brep.roundtrip import RoundTrip, healed_solid, patches_at, step_round_trip
-from paramcad.brep.segment import Segmentation, refine_segmentation, scale_normals, segment
+from paramcad.brep.cells import scale_normals
+from paramcad.brep.refine import refine_segmentation
+from paramcad.brep.segment import Segmentation, segment
 from paramcad.errors import GeometryError
 
 log = logging.getLogger("paramcad.brep")

@@ -42,7 +42,7 @@ class BRepConfig:
         free-form patch and the patch's mean normal (each patch is a height field
         over its mean plane).
     normal_scale : mm; face normals are averaged over about this radius for the
-        patch budget and the test above (:func:`paramcad.brep.segment.scale_normals`;
+        patch budget and the test above (:func:`paramcad.brep.cells.scale_normals`;
         0: the raw face normals, the first version).
     patch_budget : "gauss_map" (the Gauss-map area over one normal cone) or
         "curvature" (integral of the squared normal turning rate, the first version);
@@ -59,7 +59,7 @@ class BRepConfig:
     unfold_patches : cut free-form patches that fold over their mean plane (a raw
         triangle facing away from the mean normal) into the pieces facing towards
         and away from it, at the end of every segmentation
-        (:func:`paramcad.brep.segment._cut_folds`). False: only invalid faces that
+        (:func:`paramcad.brep.validity.cut_folds`). False: only invalid faces that
         fold are cut (in the repair).
     crease_weight : geodesic k-means edge length factor ``1 + crease_weight (1 - cos)``.
     lloyd_iterations : geodesic Lloyd iterations of the k-means segmentation.
