@@ -32,7 +32,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                          time_limit_s=None if args.time_limit is None else args.time_limit * 60.0,
                          val_every=args.val_every, checkpoint_every=args.checkpoint_every,
                          init_from=args.init_from, warmup_steps=args.warmup_steps,
-                         input_perturbation=args.input_perturbation)
+                         input_perturbation=args.input_perturbation, loss_weighting=args.loss_weighting,
+                         max_loss_weight=args.max_loss_weight)
     r = train(cfg, progress=not args.quiet, allow_changes=frozenset(args.allow_change or ()))
     print(json.dumps({"steps": r.steps, "checkpoint": str(r.checkpoint), "history": str(r.history),
                       "seconds": round(r.seconds, 1), "stopped_early": r.stopped_early}))
@@ -108,6 +109,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="checkpoint folder whose weights start this run (fine-tuning; ignored on resume)")
     s.add_argument("--input-perturbation", type=float, metavar="GAMMA",
                    help="DDPM-IP: train on x_t built from eps + GAMMA xi (Ning et al. 2023 use 0.1; default 0)")
+    s.add_argument("--loss-weighting", choices=("eps", "v"),
+                   help="eps: plain noise MSE (the paper, default); v: weighted by 1/alpha_bar (velocity MSE)")
+    s.add_argument("--max-loss-weight", type=float, metavar="W", help="cap of the v weighting (default 1000)")
     s.add_argument("--seed", type=int)
     s.add_argument("--threads", type=int, help="torch CPU threads per process")
     s.add_argument("--time-limit", type=float, help="minutes; checkpoint and stop after this")

@@ -10,7 +10,7 @@ import torch
 
 from paramcad.errors import PointCloudError, SpecError
 from paramcad.generate.conditioning import NO_CATEGORY, Condition, denormalise_params, normalise_params
-from paramcad.generate.losses import denoising_loss
+from paramcad.generate.losses import denoising_loss, loss_weights
 from paramcad.generate.model import (ConditionAttention, Denoiser, DenoiserConfig, LocalBlock, count_parameters,
                                      knn_indices)
 from paramcad.generate.schedulers import DDPMScheduler
@@ -388,3 +388,45 @@ def test_input_perturbation_matches_its_bayes_loss(gamma):
 def test_input_perturbation_rejects_bad_values(bad):
     with pytest.raises(PointCloudError, match="input_perturbation"):
         denoising_loss(lambda x, t, c: x, DDPMScheduler(), torch.zeros(1, 4, 3), input_perturbation=bad)
+
+
+def test_v_weighting_is_the_velocity_mse():
+    """weighting="v": the loss is the MSE of v = sqrt(ab) eps - sqrt(1 - ab) x0, with v_hat from
+    the network's eps and x0_hat (analytic oracle: v_hat - v = (eps_hat - eps) / sqrt(ab)), up to
+    the weights' mean over t (loss_weights), and it equals the plain loss where 1/ab = 1 on average."""
+    sched = DDPMScheduler()
+    torch.manual_seed(0)
+    m = Denoiser(TINY).eval()
+    x0 = 0.5 * torch.randn(6, 40, 3)
+    t = torch.tensor([0, 10, 300, 600, 850, 999])
+    w = loss_weights(sched, "v", max_weight=1e9)
+    with torch.no_grad():
+        out = denoising_loss(m, sched, x0, generator=torch.Generator().manual_seed(3), t=t, weighting="v",
+                             max_weight=1e9)
+        g = torch.Generator().manual_seed(3)
+        noise = torch.randn(x0.shape, generator=g)
+        x_t = sched.add_noise(x0, noise, t)
+        eps_hat = m(x_t, t, None)
+    ab = sched.alphas_cumprod.to(torch.float64)[t][:, None, None]
+    x0_hat = sched.predict_x0(eps_hat, t, x_t).to(torch.float64)
+    v = ab.sqrt() * noise - (1 - ab).sqrt() * x0
+    v_hat = ab.sqrt() * eps_hat - (1 - ab).sqrt() * x0_hat
+    v_mse = ((v_hat - v) ** 2).mean(dim=(1, 2))
+    mean_w = (1.0 / sched.alphas_cumprod.to(torch.float64)).mean()
+    assert float(out.loss) == pytest.approx(float(v_mse.mean() / mean_w), rel=1e-4)
+    assert float(w.mean()) == pytest.approx(1.0) and torch.all(w[1:] >= w[:-1])
+
+
+def test_loss_weights_cap_and_reject_bad_values():
+    sched = DDPMScheduler()
+    assert torch.equal(loss_weights(sched, "eps"), torch.ones(1000, dtype=torch.float64))
+    w = loss_weights(sched, "v", max_weight=100.0)
+    inv = 1.0 / sched.alphas_cumprod.to(torch.float64)
+    capped = torch.clamp(inv, max=100.0)
+    assert torch.allclose(w * capped.mean(), capped)
+    assert float(w.max() / w.min()) == pytest.approx(100.0 / float(inv[0]))
+    for bad in (0.5, float("inf"), float("nan"), True):
+        with pytest.raises(PointCloudError, match="max_weight"):
+            loss_weights(sched, "v", max_weight=bad)
+    with pytest.raises(PointCloudError, match="weighting"):
+        denoising_loss(lambda x, t, c: x, sched, torch.zeros(1, 4, 3), weighting="x0")

@@ -108,6 +108,20 @@ def test_training_with_input_perturbation_runs_and_learns(data_dir, tmp_path):
     assert load_checkpoint(r.checkpoint).metadata["train_config"]["input_perturbation"] == 0.1
 
 
+def test_training_with_the_v_weighting_runs_and_is_recorded(data_dir, tmp_path):
+    """loss_weighting="v" trains (finite, falling loss on the weighted scale) and the run's
+    checkpoint records the setting; the plain eps-MSE is what validation reports."""
+    cfg = _cfg(data_dir, tmp_path / "run", max_steps=40, batch_size=4, lr=3e-3, w_cd=0.0, w_cons=0.0,
+               val_every=40, checkpoint_every=1000, log_every=10, loss_weighting="v", max_loss_weight=100.0)
+    r = train(cfg, progress=False)
+    hist = json.loads(r.history.read_text())
+    rows = [h for h in hist if "mse" in h]
+    assert all(np.isfinite(h["mse"]) for h in rows) and rows[-1]["mse"] < rows[0]["mse"]
+    assert any("val_mse" in h and np.isfinite(h["val_mse"]) for h in hist)
+    tc = load_checkpoint(r.checkpoint).metadata["train_config"]
+    assert tc["loss_weighting"] == "v" and tc["max_loss_weight"] == 100.0
+
+
 def test_init_from_a_checkpoint_fine_tunes_and_keeps_new_tensors(data_dir, tmp_path):
     """A v1-style (no local block) run initialises a run with local blocks; then training and resume as usual."""
     from paramcad.generate.model import Denoiser
@@ -186,6 +200,10 @@ def test_bad_config_and_missing_split_raise(data_dir):
         TrainConfig(data="d", out="o", batch_size=0)
     with pytest.raises(SpecError, match="ema_decay"):
         TrainConfig(data="d", out="o", ema_decay=1.0)
+    with pytest.raises(SpecError, match="loss_weighting"):
+        TrainConfig(data="d", out="o", loss_weighting="x0")
+    with pytest.raises(SpecError, match="max_loss_weight"):
+        TrainConfig(data="d", out="o", loss_weighting="v", max_loss_weight=0.5)
     with pytest.raises(DatasetError):
         load_train_data(data_dir / "nope", "train")
     with pytest.raises(SpecError, match="unknown TrainConfig"):

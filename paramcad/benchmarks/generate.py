@@ -392,6 +392,8 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
     category appears); one torch thread. Per checkpoint, full condition and null condition:
 
     * ``mse_t<t>``: eps-MSE at timestep t, the same noise (seed) for every checkpoint;
+      ``x0_rms_mm_t<t>``: the same error as the RMS of x0_hat - x0 per coordinate, mm
+      (what the condition can improve at high t, where the eps-MSE is ~1e-4);
     * ``outside``: share of the points of a ``steps``-step DDIM sample (no correction, x0_hat
       clamped as in ``generate``) outside the part's bounding box grown by ``margin_mm`` (model
       frame, no re-centring), mean over parts;
@@ -442,6 +444,8 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
                     tt = torch.full((len(idx),), t, dtype=torch.long)
                     eps = ck.model(ck.scheduler.add_noise(x0, noise, tt), tt, c)
                     r[f"mse_t{t}"] = float(torch.mean((eps - noise) ** 2))
+                    ab = float(ck.scheduler.alphas_cumprod[t])  # x0_hat - x0 = -sqrt((1 - ab) / ab) (eps_hat - eps)
+                    r[f"x0_rms_mm_t{t}"] = scale * (r[f"mse_t{t}"] * (1.0 - ab) / ab) ** 0.5
             _sample(ck, c[slice(0, 1)], 1, seed, correction=False)  # warm-up (lazy imports, thread pool)
             for eta in ddim_etas:
                 t0 = time.perf_counter()
@@ -491,7 +495,10 @@ def compare_markdown(res: dict[str, Any]) -> str:
         lines.append(f"| {label} | " + " | ".join(format(get(res["models"][m][c]), fmt) for m, c in cols) + " |")
 
     for t in res["timesteps"]:
-        add(f"eps-MSE t = {t}", lambda r, t=t: r[f"mse_t{t}"], ".3f")
+        add(f"eps-MSE t = {t}", lambda r, t=t: r[f"mse_t{t}"], ".3g")
+    for t in res["timesteps"]:
+        if all(f"x0_rms_mm_t{t}" in res["models"][m][c] for m, c in cols):
+            add(f"x0_hat RMS error (mm) t = {t}", lambda r, t=t: r[f"x0_rms_mm_t{t}"], ".3g")
     if res.get("oracle"):
         lines.append("| eps-MSE floor (oracle that knows the part) t = " + ", ".join(str(t) for t in res["timesteps"])
                      + " | " + ", ".join(f"{res['oracle'][f'mse_t{t}']:.3f}" for t in res["timesteps"])
@@ -510,8 +517,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from paramcad.io.atomic import write_json_atomic, write_text_atomic
 
     cks = dict(item.split("=", 1) for item in args.checkpoint)
-    res = compare_denoisers(cks, args.data, args.split, args.parts, args.steps, seed=args.seed,
-                            ddim_etas=tuple(args.ddim_eta))
+    res = compare_denoisers(cks, args.data, args.split, args.parts, args.steps, timesteps=tuple(args.timesteps),
+                            seed=args.seed, ddim_etas=tuple(args.ddim_eta))
     md = compare_markdown(res)
     if args.out:
         out = Path(args.out)
@@ -600,6 +607,8 @@ def register(bsub: argparse._SubParsersAction) -> None:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--ddim-eta", type=float, nargs="+", default=[0.0],
                    help="DDIM eta values to sample with (0: deterministic, the default of generate)")
+    c.add_argument("--timesteps", type=int, nargs="+", default=[20, 100, 300],
+                   help="timesteps of the eps-MSE rows (add 600 850 950 to see what the condition does)")
     c.add_argument("--out", help="folder for compare.json and compare.md")
     c.set_defaults(func=_cmd_compare)
     t = bsub.add_parser("generate-step", help="milliseconds of one denoiser call, with and without local blocks")

@@ -55,7 +55,7 @@ from paramcad.errors import DatasetError, SpecError
 from paramcad.generate.checkpoint import CheckpointError, read_checkpoint_config, save_checkpoint
 from paramcad.generate.conditioning import Condition, normalise_params
 from paramcad.generate.ema import EMA
-from paramcad.generate.losses import denoising_loss
+from paramcad.generate.losses import LOSS_WEIGHTINGS, denoising_loss
 from paramcad.generate.model import Denoiser, DenoiserConfig, count_parameters
 from paramcad.generate.schedulers import DDIMScheduler, DDPMScheduler
 from paramcad.generate.train_state import STATE_NAME, load_train_state, save_train_state
@@ -95,6 +95,9 @@ class TrainConfig:
         Used only when the run has no state yet; a resume continues from its state.
     input_perturbation : gamma of DDPM-IP (``losses.denoising_loss``; Ning et al. 2023
         use 0.1); 0 trains plain DDPM (v1).
+    loss_weighting, max_loss_weight : per-timestep weights of the eps-MSE
+        (``losses.loss_weights``): "eps", the plain mean (the paper), or "v",
+        ``min(1 / alpha_bar_t, max_loss_weight)`` normalised to mean 1 (the velocity MSE).
     """
 
     data: str
@@ -130,6 +133,8 @@ class TrainConfig:
     time_limit_s: float | None = None
     init_from: str | None = None
     input_perturbation: float = 0.0
+    loss_weighting: str = "eps"
+    max_loss_weight: float = 1000.0
     model: DenoiserConfig = field(default_factory=DenoiserConfig)
 
     def __post_init__(self) -> None:
@@ -149,6 +154,11 @@ class TrainConfig:
         for name in ("p_drop_all", "p_drop_param", "p_drop_category", "p_drop_labels"):
             if not 0 <= getattr(self, name) <= 1:
                 raise SpecError(f"TrainConfig.{name} must be a probability, got {getattr(self, name)!r}")
+        if self.loss_weighting not in LOSS_WEIGHTINGS:
+            raise SpecError(f"TrainConfig.loss_weighting must be one of {LOSS_WEIGHTINGS}, got {self.loss_weighting!r}")
+        if isinstance(self.max_loss_weight, bool) or not isinstance(self.max_loss_weight, (int, float)) or not (
+                1.0 <= self.max_loss_weight < math.inf):
+            raise SpecError(f"TrainConfig.max_loss_weight must be a finite number >= 1, got {self.max_loss_weight!r}")
         if self.init_from is not None and (not isinstance(self.init_from, str) or not self.init_from):
             raise SpecError(f"TrainConfig.init_from must be a checkpoint folder path or None, got {self.init_from!r}")
         if not isinstance(self.model, DenoiserConfig):
@@ -447,7 +457,8 @@ def train(cfg: TrainConfig, progress: bool = True, allow_changes: frozenset[str]
                                         cfg.p_drop_labels, generator=g)
         for grp in opt.param_groups:
             grp["lr"] = _lr_at(cfg, step)
-        o = denoising_loss(net, scheduler, x0, cond, generator=g, input_perturbation=cfg.input_perturbation)
+        o = denoising_loss(net, scheduler, x0, cond, generator=g, input_perturbation=cfg.input_perturbation,
+                           weighting=cfg.loss_weighting, max_weight=cfg.max_loss_weight)
         loss, parts = o.loss, {"mse": o.loss.item()}
         aux = o.t < cfg.aux_t_max
         if cfg.w_cd > 0 and bool(aux.any()):
