@@ -67,11 +67,13 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     from paramcad.viz import plot_points
 
     spec = _spec_from_args(args)
+    interval = {} if args.condition_t_max is None else {
+        "condition_t_max": None if args.condition_t_max < 0 else args.condition_t_max}
     result = generate(spec, n=args.n, points=args.points, steps=args.steps, seed=args.seed,
                       guidance_scale=args.guidance, correction=not args.no_correction,
                       eta_correction=args.eta, correction_steps=args.correction_steps,
                       checkpoint=args.checkpoint, num_threads=args.threads,
-                      correction_max_step=args.correction_max_step, ddim_eta=args.ddim_eta)
+                      correction_max_step=args.correction_max_step, ddim_eta=args.ddim_eta, **interval)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     summary = result.as_dict()
@@ -140,6 +142,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="trust region: most a point moves in one correction, model units (0.005 = 0.5 mm)")
     s.add_argument("--ddim-eta", type=float, default=0.0,
                    help="DDIM stochasticity: 0 deterministic (the paper), 1 DDPM-like fresh noise every step")
+    s.add_argument("--condition-t-max", type=int, metavar="T",
+                   help="the network sees the condition only at timesteps t <= T (default: "
+                        "paramcad.generate.generator.CONDITION_T_MAX, 600); -1: at every step (the paper)")
     s.add_argument("--checkpoint", help="checkpoint folder (default: the shipped model)")
     s.add_argument("--threads", type=int)
     s.add_argument("--format", nargs="+", choices=("ply", "npz"), default=["ply", "npz"])

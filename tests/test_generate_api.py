@@ -56,18 +56,24 @@ def test_generate_rejects_bad_requests():
 
 
 def test_correction_lowers_the_consistency_loss():
-    spec = {"category": "appliance", "length": 120.0, "thickness": 3.0}
-    off = paramcad.generate(spec, n=2, steps=20, seed=1, correction=False)
-    on = paramcad.generate(spec, n=2, steps=20, seed=1, correction=True, eta_correction=0.05, correction_steps=8)
-    assert on.l_cons is not None
-    # l_cons of the uncorrected run is not computed by sample(); measure it the same way
+    """Over 6 samples (3 seeds x 2) of the shipped model at the default sampler, Formula 10
+    lowers L_cons; one seed alone is noise (seed 1: 0.247 -> 0.251 with the interval sampler,
+    seeds 2 and 3: -15 %)."""
     from paramcad.spec.params import normalisation_vector
 
+    spec = {"category": "appliance", "length": 120.0, "thickness": 3.0}
     s = normalisation_vector()
-    given = ~np.isnan(off.requested)
-    l_off = (((off.measured - off.requested) * s)[:, given] ** 2).sum(1)
-    l_on = (((on.measured - on.requested) * s)[:, given] ** 2).sum(1)
-    assert l_on.mean() < l_off.mean()
+    l_off, l_on = [], []
+    for seed in (1, 2, 3):
+        off = paramcad.generate(spec, n=2, steps=20, seed=seed, correction=False)
+        on = paramcad.generate(spec, n=2, steps=20, seed=seed, correction=True, eta_correction=0.1,
+                               correction_steps=12)
+        assert on.l_cons is not None
+        # l_cons of the uncorrected run is not computed by sample(); measure it the same way
+        given = ~np.isnan(off.requested)
+        l_off.extend((((off.measured - off.requested) * s)[:, given] ** 2).sum(1))
+        l_on.extend((((on.measured - on.requested) * s)[:, given] ** 2).sum(1))
+    assert np.mean(l_on) < 0.98 * np.mean(l_off)
 
 
 def test_cli_generate_writes_clouds_previews_and_json(tmp_path):

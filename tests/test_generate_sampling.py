@@ -303,3 +303,54 @@ def test_correction_trust_region_caps_each_point_move():
     assert float(((free - off).norm(dim=-1) / SCALE).max()) > 0.01  # uncapped, eta = 1e3 jumps far
     with pytest.raises(SamplingError, match="correction_max_step"):
         sample(GaussianEps(s), s, c, correction=True, correction_max_step=-1.0, **kw)
+
+
+@pytest.mark.parametrize("guidance", [1.0, 2.0])
+def test_condition_interval_gives_the_network_the_null_condition_above_t_max(guidance):
+    """condition_t_max = 600: every network call at t <= 600 carries the request (with guidance:
+    the request and the null row), every call above gets None (the null condition); None
+    conditions every call (the paper)."""
+    sched = DDIMScheduler()
+    seen: list[tuple[int, tuple[bool, ...]]] = []
+    gauss = GaussianEps(DDPMScheduler())
+
+    def spy(x, t, cond=None):
+        rows = () if cond is None else tuple(bool(v) for v in cond.param_mask.any(dim=1))
+        seen.append((int(t), rows))
+        return gauss(x, t, cond)
+
+    raw = np.full((1, 6), np.nan)
+    raw[0, 0] = 150.0
+    cond = Condition.from_raw(raw)
+    out = sample(spy, sched, cond, n_points=64, steps=20, guidance_scale=guidance, correction=False,
+                 generator=torch.Generator().manual_seed(0), condition_t_max=600, coord_scale_mm=SCALE)
+    assert torch.isfinite(out.points_mm).all()
+    ts = [int(t) for t in sched.timesteps]
+    assert [t for t, _ in seen] == ts and any(t > 600 for t in ts) and any(t <= 600 for t in ts)
+    below = (True,) if guidance == 1.0 else (True, False)
+    assert all(rows == (below if t <= 600 else ()) for t, rows in seen)
+    seen.clear()
+    sample(spy, sched, cond, n_points=64, steps=20, correction=False, generator=torch.Generator().manual_seed(0),
+           coord_scale_mm=SCALE)
+    assert all(rows == (True,) for _, rows in seen) and len(seen) == len(ts)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(SamplingError, match="condition_t_max"):
+            sample(spy, sched, cond, n_points=8, steps=2, correction=False, condition_t_max=bad, coord_scale_mm=SCALE)
+
+
+def test_condition_interval_changes_only_the_steps_above_it():
+    """On a tiny network, condition_t_max = 999 (above every timestep) is the plain conditional
+    sample, bit for bit, and condition_t_max = 0 is the unconditional one up to the last step."""
+    m = _tiny()
+    sched = DDIMScheduler()
+    raw = np.full((1, 6), np.nan)
+    raw[0, 0] = 150.0
+    cond = Condition.from_raw(raw)
+    kw = dict(n_points=32, steps=5, correction=False, coord_scale_mm=SCALE)
+    plain = sample(m, sched, cond, generator=torch.Generator().manual_seed(1), **kw).points_mm
+    every = sample(m, sched, cond, generator=torch.Generator().manual_seed(1), condition_t_max=999, **kw).points_mm
+    assert torch.equal(plain, every)
+    none = sample(m, sched, None, generator=torch.Generator().manual_seed(1), **kw).points_mm
+    late = sample(m, sched, cond, generator=torch.Generator().manual_seed(1), condition_t_max=0, **kw).points_mm
+    assert not torch.equal(late, plain)
+    assert float((late - none).abs().max()) < float((plain - none).abs().max())

@@ -97,11 +97,13 @@ def _condition(parts: list[Any]) -> Any:
 
 
 def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: int = 6,
-            n: int | None = None, eta_correction: float = 1e-3, ddim_eta: float = 0.0) -> np.ndarray:
-    """(B, 2048, 3) mm samples for ``cond`` (or ``n`` unconditional ones), in batches."""
+            n: int | None = None, eta_correction: float = 1e-3, ddim_eta: float = 0.0,
+            condition_t_max: int | None | str = "default") -> np.ndarray:
+    """(B, 2048, 3) mm samples for ``cond`` (or ``n`` unconditional ones), in batches; x0_hat
+    clamped and the condition interval as in ``generate`` ("default": ``CONDITION_T_MAX``)."""
     import torch
 
-    from paramcad.generate.generator import CLIP_X0, sampling_scheduler
+    from paramcad.generate.generator import CLIP_X0, CONDITION_T_MAX, sampling_scheduler
     from paramcad.generate.sampling import sample
     from paramcad.measure.cloud import measure_cloud
 
@@ -113,7 +115,8 @@ def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: 
         s = sample(ck.model, sampling_scheduler(ck), sub, n_points=2048, steps=steps, correction=correction,
                    eta_correction=eta_correction,
                    batch_size=None if sub is not None else b, measure_fn=measure_cloud, eta=ddim_eta,
-                   generator=torch.Generator().manual_seed(seed + i), clip_x0=CLIP_X0)
+                   generator=torch.Generator().manual_seed(seed + i), clip_x0=CLIP_X0,
+                   condition_t_max=CONDITION_T_MAX if condition_t_max == "default" else condition_t_max)
         out.append(s.points_mm.detach().numpy().astype(np.float64))
     return np.concatenate(out)
 
@@ -387,7 +390,8 @@ def _plot(res: dict[str, Any], path: Path) -> None:
 
 def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val", n_parts: int = 12,
                       steps: int = 200, timesteps: tuple[int, ...] = (20, 100, 300), seed: int = 0,
-                      margin_mm: float = 20.0, ddim_etas: tuple[float, ...] = (0.0,)) -> dict[str, Any]:
+                      margin_mm: float = 20.0, ddim_etas: tuple[float, ...] = (0.0,),
+                      condition_t_max: tuple[int | None | str, ...] = ("default",)) -> dict[str, Any]:
     """Checkpoints side by side on ``n_parts`` parts of ``split`` (evenly spaced in id order, so every
     category appears); one torch thread. Per checkpoint, full condition and null condition:
 
@@ -400,7 +404,9 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
     * ``cd_mm``: mean-L2 Chamfer of the sample (re-centred) to the part's 2,048-point cloud;
     * ``dev``: mean |g(x) - c| per parameter (g = ``measure_cloud``, c = the B-Rep value);
     * ``seconds``: wall time of the sampling (n_parts shapes);
-    * the sample figures again with suffix ``_eta<e>`` for each DDIM eta in ``ddim_etas`` other than 0.
+    * the sample figures again with suffix ``_eta<e>`` for each DDIM eta in ``ddim_etas`` other than 0,
+      and with suffix ``_tmax<T>`` (``_tmaxall``: every step) for each ``condition_t_max`` other
+      than "default" (``generate``'s ``CONDITION_T_MAX``).
 
     ``res["oracle"]["mse_t<t>"]`` is the eps-MSE of the Bayes-optimal denoiser that knows each part
     (``_oracle_eps``), with the same noise: the floor no network can beat. At small t it is
@@ -423,7 +429,7 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
     lo, hi = pts.amin(1, keepdim=True) - margin_mm, pts.amax(1, keepdim=True) + margin_mm
     res: dict[str, Any] = {"split": split, "parts": [val.ids[i] for i in idx.tolist()], "steps": steps,
                            "margin_mm": margin_mm, "timesteps": list(timesteps), "models": {}, "oracle": {},
-                           "ddim_etas": list(ddim_etas)}
+                           "ddim_etas": list(ddim_etas), "condition_t_max": list(condition_t_max)}
     for name, path in checkpoints.items():
         ck = load_default_model(path)
         scale = ck.coord_scale_mm
@@ -447,10 +453,10 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
                     ab = float(ck.scheduler.alphas_cumprod[t])  # x0_hat - x0 = -sqrt((1 - ab) / ab) (eps_hat - eps)
                     r[f"x0_rms_mm_t{t}"] = scale * (r[f"mse_t{t}"] * (1.0 - ab) / ab) ** 0.5
             _sample(ck, c[slice(0, 1)], 1, seed, correction=False)  # warm-up (lazy imports, thread pool)
-            for eta in ddim_etas:
+            for eta, tmax in [(e, m) for m in condition_t_max for e in ddim_etas]:
                 t0 = time.perf_counter()
-                x = torch.as_tensor(_sample(ck, c, steps, seed, correction=False, ddim_eta=eta))
-                sfx = "" if eta == 0 else f"_eta{eta:g}"
+                x = torch.as_tensor(_sample(ck, c, steps, seed, correction=False, ddim_eta=eta, condition_t_max=tmax))
+                sfx = _variant_suffix(eta, tmax)
                 r["seconds" + sfx] = time.perf_counter() - t0
                 out = ((x < lo) | (x > hi)).any(-1).double().mean(1)
                 r["outside" + sfx] = float(out.mean())
@@ -462,6 +468,12 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
             row[label] = r
         res["models"][name] = row
     return res
+
+
+def _variant_suffix(eta: float, tmax: int | None | str) -> str:
+    """Result-key suffix of a sampler variant of ``compare_denoisers``."""
+    sfx = "" if eta == 0 else f"_eta{eta:g}"
+    return sfx if tmax == "default" else sfx + ("_tmaxall" if tmax is None else f"_tmax{tmax}")
 
 
 def _oracle_eps(dense: Any, x0: Any, noise: Any, abar: float, chunk: int = 256) -> Any:
@@ -503,8 +515,10 @@ def compare_markdown(res: dict[str, Any]) -> str:
         lines.append("| eps-MSE floor (oracle that knows the part) t = " + ", ".join(str(t) for t in res["timesteps"])
                      + " | " + ", ".join(f"{res['oracle'][f'mse_t{t}']:.3f}" for t in res["timesteps"])
                      + " |" + " |" * (len(cols) - 1))
-    for eta in res.get("ddim_etas", [0.0]):
-        sfx, tag = ("", "") if eta == 0 else (f"_eta{eta:g}", f", DDIM eta {eta:g}")
+    for eta, tmax in [(e, m) for m in res.get("condition_t_max", ["default"]) for e in res.get("ddim_etas", [0.0])]:
+        sfx = _variant_suffix(eta, tmax)
+        tag = ("" if eta == 0 else f", DDIM eta {eta:g}") + (
+            "" if tmax == "default" else ", condition at every t" if tmax is None else f", condition at t <= {tmax}")
         add(f"% points > {res['margin_mm']:g} mm outside the bbox{tag}", lambda r, s=sfx: 100 * r["outside" + s], ".1f")
         add(f"CD to the part (mm, centred){tag}", lambda r, s=sfx: r["cd_mm" + s], ".1f")
         for n in PARAMETER_NAMES:
@@ -513,12 +527,18 @@ def compare_markdown(res: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _tmax_arg(v: str) -> int | None | str:
+    """``--condition-t-max`` value: "default", "all" (None: every step) or an int."""
+    return v if v == "default" else None if v == "all" else int(v)
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from paramcad.io.atomic import write_json_atomic, write_text_atomic
 
     cks = dict(item.split("=", 1) for item in args.checkpoint)
     res = compare_denoisers(cks, args.data, args.split, args.parts, args.steps, timesteps=tuple(args.timesteps),
-                            seed=args.seed, ddim_etas=tuple(args.ddim_eta))
+                            seed=args.seed, ddim_etas=tuple(args.ddim_eta),
+                            condition_t_max=tuple(_tmax_arg(v) for v in args.condition_t_max))
     md = compare_markdown(res)
     if args.out:
         out = Path(args.out)
@@ -609,6 +629,9 @@ def register(bsub: argparse._SubParsersAction) -> None:
                    help="DDIM eta values to sample with (0: deterministic, the default of generate)")
     c.add_argument("--timesteps", type=int, nargs="+", default=[20, 100, 300],
                    help="timesteps of the eps-MSE rows (add 600 850 950 to see what the condition does)")
+    c.add_argument("--condition-t-max", nargs="+", default=["default"], metavar="T",
+                   help="condition intervals to sample with: 'default' (generate's CONDITION_T_MAX), "
+                        "'all' (every step, the paper) or a timestep")
     c.add_argument("--out", help="folder for compare.json and compare.md")
     c.set_defaults(func=_cmd_compare)
     t = bsub.add_parser("generate-step", help="milliseconds of one denoiser call, with and without local blocks")

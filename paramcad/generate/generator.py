@@ -29,7 +29,7 @@ from paramcad.generate.schedulers import DDIMScheduler
 from paramcad.generate.upsample import MAX_POINTS, MIN_POINTS, resample
 from paramcad.spec.params import PARAMETER_NAMES
 
-__all__ = ["Generation", "generate", "CLIP_X0", "DEFAULT_CHECKPOINT", "load_default_model", "as_design_spec", "sampling_scheduler"]
+__all__ = ["Generation", "generate", "CLIP_X0", "CONDITION_T_MAX", "DEFAULT_CHECKPOINT", "load_default_model", "as_design_spec", "sampling_scheduler"]
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "denoiser"
 BASE_POINTS = 2048
@@ -37,6 +37,13 @@ CLIP_X0 = 3.0
 """x0_hat is clamped to +-3 model units (+-300 mm) at every DDIM step: every part
 the bounds allow (length <= 500 mm) fits inside, and the few points whose
 high-noise estimate lands metres away are pulled back (docs/generate.md)."""
+CONDITION_T_MAX = 600
+"""The network sees the condition only at timesteps t <= 600 and the null condition above
+(ours; the paper conditions every step). On the shipped model the conditional x0_hat is
+further from the part than the null one at t >= 850 (x0_hat RMS error 69 against 58 mm at
+t = 850, 12 validation parts), and dropping it above 600 lowered every mean |g - c| but
+curvature and symmetry at 200 DDIM steps (length 130 -> 105 mm, volume 322 -> 207 cm^3;
+docs/generate.md, "A limited condition interval")."""
 
 
 @dataclass(frozen=True)
@@ -141,6 +148,7 @@ def generate(
     clip_x0: float | None = CLIP_X0,
     correction_max_step: float | None = 0.005,
     ddim_eta: float = 0.0,
+    condition_t_max: int | None = CONDITION_T_MAX,
 ) -> Generation:
     """Generate ``n`` point clouds (mm) of the part ``spec`` asks for.
 
@@ -158,6 +166,8 @@ def generate(
     ddim_eta : DDIM's stochasticity (0: the paper's deterministic DDIM; 1: DDPM-like
         fresh noise every step, which on the shipped models puts far fewer points
         outside the part, docs/generate.md "Known limits").
+    condition_t_max : the condition reaches the network only at t <= this
+        (``CONDITION_T_MAX``); None: at every step (the paper).
     """
     t0 = time.time()
     for name, v, lo in (("n", n, 1), ("steps", steps, 1), ("seed", seed, 0)):
@@ -175,7 +185,7 @@ def generate(
                  eta_correction=eta_correction, correction=correction, correction_steps=correction_steps,
                  batch_size=None if cond is not None else n, generator=torch.Generator().manual_seed(seed),
                  measure_fn=measure_cloud, num_threads=num_threads, clip_x0=clip_x0,
-                 correction_max_step=correction_max_step, eta=ddim_eta)
+                 correction_max_step=correction_max_step, eta=ddim_eta, condition_t_max=condition_t_max)
     base = out.points_mm.detach()
     with torch.no_grad():
         measured = measure_cloud(base.double()).numpy()

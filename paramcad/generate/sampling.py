@@ -217,6 +217,7 @@ def sample(
     num_threads: int | None = None,
     clip_x0: float | None = None,
     correction_max_step: float | None = 0.005,
+    condition_t_max: int | None = None,
 ) -> SampleOutput:
     """Generate point clouds for ``cond`` (B requests) by DDIM with guidance and Formula 10.
 
@@ -244,6 +245,10 @@ def sample(
         unchanged. None: no cap.
     clip_x0 : clamp x0_hat to [-clip_x0, clip_x0] model units at every step
         (``DDIMScheduler.step``); None (default) does not clip.
+    condition_t_max : the network sees ``cond`` only at timesteps t <= condition_t_max and
+        the null condition above (a limited interval, as Kynkaenniemi et al. 2024 do for
+        guidance); None: at every step (the paper). Formula 10 still uses ``cond`` at
+        every step. ``generate`` passes ``CONDITION_T_MAX`` (docs/generate.md).
     num_threads : torch CPU threads for this call (restored after); None keeps
         the current setting (on a loaded 2-core machine 1 was often faster than 2).
     ``l_cons`` of the result is computed when a measurement was used (correction
@@ -257,7 +262,7 @@ def sample(
         try:
             return sample(model, scheduler, cond, n_points, steps, guidance_scale, eta_correction, correction,
                           generator, measure_fn, correction_grad, batch_size, x_T, eta, return_trace,
-                          coord_scale_mm, correction_steps, None, clip_x0, correction_max_step)
+                          coord_scale_mm, correction_steps, None, clip_x0, correction_max_step, condition_t_max)
         finally:
             torch.set_num_threads(before)
     _check_common(model, scheduler, cond, guidance_scale)
@@ -276,6 +281,9 @@ def sample(
     if correction_steps is not None and (isinstance(correction_steps, bool) or not isinstance(correction_steps, int)
                                          or correction_steps < 0):
         raise SamplingError(f"correction_steps must be None or an int >= 0, got {correction_steps!r}")
+    if condition_t_max is not None and (isinstance(condition_t_max, bool) or not isinstance(condition_t_max, int)
+                                        or condition_t_max < 0):
+        raise SamplingError(f"condition_t_max must be None or an int >= 0, got {condition_t_max!r}")
     device = _device(model)
     scale = _coord_scale(model, coord_scale_mm)
     if x_T is None:
@@ -298,12 +306,17 @@ def sample(
     n_steps = len(scheduler.timesteps)
     first_corrected = 0 if correction_steps is None else max(n_steps - correction_steps, 0)
     trace: list[torch.Tensor] = []
+
+    def net_cond(t: int) -> Condition | None:
+        """The condition the network sees at timestep t (``condition_t_max``; None: the null one)."""
+        return cond if condition_t_max is None or t <= condition_t_max else None
+
     with _EvalMode(model):
         for i, t in enumerate(int(v) for v in scheduler.timesteps):
             t_prev = scheduler.prev_timestep(t)
             # 1. Guided noise estimate.
             with torch.no_grad():
-                eps = guided_eps(model, x, t, cond, guidance_scale)
+                eps = guided_eps(model, x, t, net_cond(t), guidance_scale)
                 # 2. DDIM step (eq. 12, eta = 0 by default).
                 x0_hat = scheduler.predict_x0(eps, t, x)
                 if clip_x0 is not None:
@@ -328,7 +341,8 @@ def sample(
             else:
                 xp = x_prev.detach().requires_grad_(True)
                 if t_prev >= 0:
-                    x0p = scheduler.predict_x0(guided_eps(model, xp, t_prev, cond, guidance_scale), t_prev, xp)
+                    x0p = scheduler.predict_x0(guided_eps(model, xp, t_prev, net_cond(t_prev), guidance_scale),
+                                               t_prev, xp)
                 else:
                     x0p = xp
                 loss = consistency_loss(x0p * scale, cond, mfn)
