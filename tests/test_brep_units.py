@@ -842,3 +842,47 @@ def test_one_patch_that_cannot_be_fitted_does_not_stop_the_splits_of_the_others(
     # the worst bound (1 mm) never fell: the old rule split for the bounds once
     assert len(split_rounds) >= 2
     assert split_rounds[0] > split_rounds[1]
+
+
+def test_a_face_over_the_tolerance_too_small_to_split_is_merged_into_a_neighbour(monkeypatch):
+    """A free-form face that the check finds over the tolerance (its fitted bound fine) and that
+    has fewer than 2 * min_patch_faces faces cannot be split; the next round merges it whole
+    into a neighbour (refine_segmentation's dissolve) instead of leaving it over."""
+    import sys
+
+    brep = sys.modules["paramcad.brep"]
+    v, f = _icosphere(4)
+    cfg = dataclasses.replace(SMALL, min_patch_faces=60)
+    real_check, real_refine = brep.mesh_to_brep, brep.refine_segmentation
+    state: dict = {}
+
+    def check(topo, seg, geo, surfaces, tol, **kw):
+        d, per, n_exact = real_check(topo, seg, geo, surfaces, tol, **kw)
+        if "q" not in state:  # the first check: the smallest free-form face is found over
+            n_f = np.bincount(seg.labels, minlength=seg.n_patches)
+            free = np.flatnonzero((seg.patch_primitive < 0) & (geo.bounds <= tol))
+            q = int(free[np.argmin(n_f[free])])
+            assert n_f[q] < 2 * cfg.min_patch_faces
+            state.update(q=q, faces=np.flatnonzero(seg.labels == q), n=seg.n_patches)
+            per = per.copy()
+            per[q] = 4 * tol
+        return d, per, n_exact
+
+    def refine(topo, seg, config, **kw):
+        if "q" in state:
+            state.setdefault("calls", []).append(kw)
+        out = real_refine(topo, seg, config, **kw)
+        if "q" in state:
+            state.setdefault("after", out)
+        return out
+
+    monkeypatch.setattr(brep, "mesh_to_brep", check)
+    monkeypatch.setattr(brep, "refine_segmentation", refine)
+    r = fit_brep(v, f, cfg)
+    first = state["calls"][0]
+    assert state["q"] in list(first["dissolve"]) and state["q"] not in list(first["split"])
+    after = state["after"]
+    host = np.unique(after.labels[state["faces"]])
+    assert len(host) == 1 and (after.labels == host[0]).sum() > len(state["faces"])  # merged whole, into another
+    assert after.n_patches == state["n"] - 1
+    assert r.report.valid

@@ -152,6 +152,20 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     round_trip: tuple[BuiltSolid, RoundTrip] | None = None  # the last solid sent through STEP, and what came back
     scaled: list[np.ndarray] = []  # the scale-averaged face normals, once (for every refinement)
 
+    def too_small(patches: np.ndarray) -> np.ndarray:
+        """Those of ``patches`` too small to split in two (refine_segmentation skips them): merged
+        whole into a neighbour instead, in the rounds after a check (faces over the tolerance
+        whose fitted bound was fine), where the best solid so far is kept if the merge does
+        worse. A 2,048-point knob (seed 4001): one such face kept the solid at 0.115 mm; merged,
+        0.049 mm. In the rounds before the first check it made a flanged bracket worse (a merged
+        patch at 0.233 mm; Hausdorff 0.074 -> 0.134 mm), so they only split (docs/brep.md)."""
+        n_f = np.bincount(seg.labels, minlength=seg.n_patches)
+        small = patches[n_f[patches] < 2 * config.min_patch_faces]
+        if len(small):
+            log.info("round %d: %d of the %d patches over are too small to split: merged into a neighbour",
+                     rounds, len(small), len(patches))
+        return small
+
     def refined(patches: np.ndarray, split_analytic: bool = False, repair: bool = False,
                 dissolve: np.ndarray | None = None, unfold: np.ndarray | None = None) -> Segmentation | None:
         """A refined segmentation, or None when no round is left or the count would pass the maximum
@@ -250,7 +264,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             log.info("round %d: the last split left the Hausdorff distance at %.3f mm and %d faces over: "
                      "no more splits", rounds, h, n_miss)
         if len(over) and not stalled:
-            new = refined(over)
+            new = refined(over, dissolve=too_small(over))
             if new is not None:
                 seg, levels = new, {}
                 h_prev, n_miss_prev = h, n_miss
@@ -360,8 +374,8 @@ def _refine(
     """Split the free-form patches among ``patches`` and turn analytic ones free-form
     (or split them too, with ``split_analytic``); with ``limit`` at most up to ``cap``
     patches; ``lock``: the split patches' faces are locked against merges (the repair);
-    ``dissolve``: those of ``patches`` to merge whole into a neighbour instead (with
-    ``split_analytic``); ``unfold``: those to cut into the pieces facing towards and away
+    ``dissolve``: those of ``patches`` to merge whole into a neighbour instead (without
+    ``split_analytic`` only free-form ones); ``unfold``: those to cut into the pieces facing towards and away
     from their mean normal (with ``split_analytic``). Returns ``seg`` itself when the refined
     patches cannot all be made discs."""
     analytic = np.array([p for p in patches if seg.patch_primitive[p] >= 0], dtype=np.int64)
@@ -373,7 +387,8 @@ def _refine(
             return refine_segmentation(topo, seg, config, split=np.setdiff1d(patches, np.union1d(dissolve, unfold)),
                                        limit=limit, cap=cap, lock=lock, dissolve=dissolve, unfold=unfold,
                                        normals=normals)
-        return refine_segmentation(topo, seg, config, split=free, demote=analytic, limit=limit, cap=cap, lock=lock,
-                                   normals=normals)
+        dissolve = np.intersect1d(dissolve, free)
+        return refine_segmentation(topo, seg, config, split=np.setdiff1d(free, dissolve), demote=analytic,
+                                   limit=limit, cap=cap, lock=lock, dissolve=dissolve, normals=normals)
     except GeometryError:
         return seg
