@@ -26,8 +26,8 @@ LOSS_WEIGHTINGS = ("eps", "v")
 MSE of the velocity ``v = sqrt(ab) eps - sqrt(1 - ab) x0`` of Salimans & Ho 2022
 ("Progressive distillation", sec. 4) written for an eps-network:
 ``v_hat - v = (eps_hat - eps) / sqrt(ab)``. It keeps the weight that x0 errors have
-at high noise, where the plain MSE hardly sees them (docs/generate.md, "What the
-condition does")."""
+at high noise, where the plain MSE hardly sees them. Measured and not shipped
+(docs/generate.md, "A limited condition interval")."""
 
 
 @dataclass
