@@ -67,13 +67,15 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     from paramcad.viz import plot_points
 
     spec = _spec_from_args(args)
-    interval = {} if args.condition_t_max is None else {
+    sampler = {} if args.condition_t_max is None else {
         "condition_t_max": None if args.condition_t_max < 0 else args.condition_t_max}
+    if args.length_box is not None:
+        sampler["length_box"] = None if args.length_box == 0 else args.length_box
     result = generate(spec, n=args.n, points=args.points, steps=args.steps, seed=args.seed,
                       guidance_scale=args.guidance, correction=not args.no_correction,
                       eta_correction=args.eta, correction_steps=args.correction_steps,
                       checkpoint=args.checkpoint, num_threads=args.threads,
-                      correction_max_step=args.correction_max_step, ddim_eta=args.ddim_eta, **interval)
+                      correction_max_step=args.correction_max_step, ddim_eta=args.ddim_eta, **sampler)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     summary = result.as_dict()
@@ -145,6 +147,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--condition-t-max", type=int, metavar="T",
                    help="the network sees the condition only at timesteps t <= T (default: "
                         "paramcad.generate.generator.CONDITION_T_MAX, 600); -1: at every step (the paper)")
+    s.add_argument("--length-box", type=float, metavar="M",
+                   help="with --length L, hold x0_hat inside the cube of side M x L at every step (default: "
+                        "paramcad.generate.generator.LENGTH_BOX_MARGIN, 1.05); 0: no box (the paper)")
     s.add_argument("--checkpoint", help="checkpoint folder (default: the shipped model)")
     s.add_argument("--threads", type=int)
     s.add_argument("--format", nargs="+", choices=("ply", "npz"), default=["ply", "npz"])

@@ -120,3 +120,16 @@ def test_shipped_model_responds_to_its_condition():
         return float(np.mean((np.percentile(p, 95, axis=1) - np.percentile(p, 5, axis=1)).max(1)))
 
     assert robust_extent("appliance") < robust_extent("vehicle")
+
+
+def test_the_length_box_holds_the_shipped_model_to_the_requested_length():
+    """Default sampler: every point inside the 1.05 L cube about the centre and g(length) near L;
+    without the box (the paper's sampler) the same seeds come out far larger (docs/generate.md)."""
+    from paramcad.generate.generator import LENGTH_BOX_MARGIN
+
+    spec = {"category": "appliance", "length": 100.0}
+    boxed = paramcad.generate(spec, n=2, steps=20, seed=0, correction=False)
+    free = paramcad.generate(spec, n=2, steps=20, seed=0, correction=False, length_box=None)
+    assert np.abs(boxed.points).max() <= LENGTH_BOX_MARGIN * 50.0 * (1 + 1e-4)
+    assert np.abs(boxed.measured[:, 0] - 100.0).max() < 15.0
+    assert np.abs(free.points).max() > 60.0 and free.measured[:, 0].min() > boxed.measured[:, 0].max()

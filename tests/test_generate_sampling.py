@@ -18,7 +18,7 @@ import torch
 from paramcad.generate.conditioning import Condition
 from paramcad.generate.model import Denoiser, DenoiserConfig
 from paramcad.generate.sampling import (SamplingError, consistency_loss, ddim_invert, default_measure_fn,
-                                        guided_eps, sample)
+                                        guided_eps, sample, x0_bound)
 from paramcad.generate.schedulers import DDIMScheduler, DDPMScheduler
 
 TINY = DenoiserConfig(width=32, latent_width=32, n_latents=8, latent_layers=2, latent_heads=2, cond_dim=32,
@@ -354,3 +354,41 @@ def test_condition_interval_changes_only_the_steps_above_it():
     late = sample(m, sched, cond, generator=torch.Generator().manual_seed(1), condition_t_max=0, **kw).points_mm
     assert not torch.equal(late, plain)
     assert float((late - none).abs().max()) < float((plain - none).abs().max())
+
+
+def test_x0_bound_is_half_the_requested_length_times_the_margin_in_model_units():
+    raw = np.full((3, 6), np.nan)
+    raw[0, 0], raw[2, [0, 2]] = 250.0, [120.0, 3.0]  # sample 1 gives no length
+    cond = Condition.from_raw(raw)
+    b = x0_bound(cond, SCALE, clip_x0=None, length_box=1.05)
+    assert b.shape == (3, 1, 1)
+    assert b.flatten().tolist() == pytest.approx([1.05 * 125.0 / SCALE, math.inf, 1.05 * 60.0 / SCALE])
+    # with clip_x0 the tighter bound holds; without a box clip_x0 alone
+    assert x0_bound(cond, SCALE, clip_x0=1.0, length_box=1.05).flatten().tolist() == pytest.approx(
+        [1.0, 1.0, 0.63])
+    assert x0_bound(cond, SCALE, clip_x0=3.0) == 3.0 and x0_bound(cond, SCALE) is None
+    assert x0_bound(None, SCALE, 3.0, 1.05) == 3.0 and x0_bound(Condition.null(2), SCALE, None, 1.05) is None
+    for kw, frag in ((dict(length_box=0.0), "length_box"), (dict(length_box=True), "length_box"),
+                     (dict(clip_x0=-1.0, length_box=1.0), "clip_x0")):
+        with pytest.raises(SamplingError, match=frag):
+            x0_bound(cond, SCALE, **kw)
+
+
+def test_length_box_holds_each_sample_inside_its_requested_length():
+    """Data ~ N(0, 0.5^2): unboxed samples spread past +-60 mm; with the box each request with a
+    length L ends inside [-L/2, L/2] mm per coordinate (the last x0_hat is clamped and the last
+    DDIM step returns it), and a request without a length is left as it was."""
+    s = DDIMScheduler()
+    raw = np.full((3, 6), np.nan)
+    raw[0, 0], raw[2, 0] = 40.0, 90.0
+    cond = Condition.from_raw(raw)
+    kw = dict(n_points=500, steps=30, correction=False, coord_scale_mm=SCALE)
+    free = sample(GaussianEps(s), s, cond, generator=torch.Generator().manual_seed(0), **kw).points_mm
+    boxed = sample(GaussianEps(s), s, cond, generator=torch.Generator().manual_seed(0), length_box=1.0,
+                   **kw).points_mm
+    assert float(free[0].abs().max()) > 60.0
+    assert float(boxed[0].abs().max()) <= 20.0 * (1 + 1e-4) and float(boxed[2].abs().max()) <= 45.0 * (1 + 1e-4)
+    assert float(boxed[0].abs().max()) > 19.0  # the box is filled, not shrunk past it
+    torch.testing.assert_close(boxed[1], free[1])
+    with pytest.raises(SamplingError, match="length_box"):
+        sample(GaussianEps(s), s, cond, length_box=-1.0, **kw)

@@ -323,6 +323,29 @@ def test_ddim_clip_x0_bounds_the_estimate_and_is_a_no_op_when_loose():
         s.step(eps, t, x, clip_x0=-1.0)
 
 
+def test_ddim_clip_x0_per_sample_bounds_match_the_scalar_clip_of_each_sample():
+    import torch
+
+    from paramcad.generate import DDIMScheduler, SchedulerError
+
+    s = DDIMScheduler()
+    s.set_timesteps(10)
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(3, 40, 3, generator=g) * 3
+    eps = torch.randn(3, 40, 3, generator=g)
+    t = int(s.timesteps[2])
+    bounds = torch.tensor([0.5, 2.0, float("inf")]).view(-1, 1, 1)
+    out = s.step(eps, t, x, clip_x0=bounds)
+    torch.testing.assert_close(out[0], s.step(eps[:1], t, x[:1], clip_x0=0.5)[0])
+    torch.testing.assert_close(out[1], s.step(eps[1:2], t, x[1:2], clip_x0=2.0)[0])
+    torch.testing.assert_close(out[2], s.step(eps[2:], t, x[2:])[0])  # inf: no clip
+    for bad, frag in ((torch.tensor([0.5, -1.0, 1.0]).view(-1, 1, 1), "positive"),
+                      (torch.tensor([0.5, float("nan"), 1.0]).view(-1, 1, 1), "positive"),
+                      (torch.ones(2, 1, 1), "broadcast")):
+        with pytest.raises(SchedulerError, match=frag):
+            s.step(eps, t, x, clip_x0=bad)
+
+
 @pytest.mark.parametrize("steps,max_off", [(200, 0.05), (1000, 0.02)])
 def test_ddim_with_the_point_set_posterior_lands_on_the_set(steps, max_off):
     """Data uniform over a finite point set (a 'part' of 24 points on a ring, 0.26 apart, model

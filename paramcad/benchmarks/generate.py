@@ -98,12 +98,15 @@ def _condition(parts: list[Any]) -> Any:
 
 def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: int = 6,
             n: int | None = None, eta_correction: float = 1e-3, ddim_eta: float = 0.0,
-            condition_t_max: int | None | str = "default") -> np.ndarray:
+            condition_t_max: int | None | str = "default", guidance_scale: float = 1.0,
+            length_box: float | None | str = "default") -> np.ndarray:
     """(B, 2048, 3) mm samples for ``cond`` (or ``n`` unconditional ones), in batches; x0_hat
-    clamped and the condition interval as in ``generate`` ("default": ``CONDITION_T_MAX``)."""
+    clamped, the condition interval and the length box as in ``generate`` ("default":
+    ``CONDITION_T_MAX``, ``LENGTH_BOX_MARGIN``); ``guidance_scale`` w of classifier-free
+    guidance (1: plain conditional)."""
     import torch
 
-    from paramcad.generate.generator import CLIP_X0, CONDITION_T_MAX, sampling_scheduler
+    from paramcad.generate.generator import CLIP_X0, CONDITION_T_MAX, LENGTH_BOX_MARGIN, sampling_scheduler
     from paramcad.generate.sampling import sample
     from paramcad.measure.cloud import measure_cloud
 
@@ -115,8 +118,10 @@ def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: 
         s = sample(ck.model, sampling_scheduler(ck), sub, n_points=2048, steps=steps, correction=correction,
                    eta_correction=eta_correction,
                    batch_size=None if sub is not None else b, measure_fn=measure_cloud, eta=ddim_eta,
+                   guidance_scale=guidance_scale,
                    generator=torch.Generator().manual_seed(seed + i), clip_x0=CLIP_X0,
-                   condition_t_max=CONDITION_T_MAX if condition_t_max == "default" else condition_t_max)
+                   condition_t_max=CONDITION_T_MAX if condition_t_max == "default" else condition_t_max,
+                   length_box=LENGTH_BOX_MARGIN if length_box == "default" else length_box)
         out.append(s.points_mm.detach().numpy().astype(np.float64))
     return np.concatenate(out)
 
@@ -391,7 +396,9 @@ def _plot(res: dict[str, Any], path: Path) -> None:
 def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val", n_parts: int = 12,
                       steps: int = 200, timesteps: tuple[int, ...] = (20, 100, 300), seed: int = 0,
                       margin_mm: float = 20.0, ddim_etas: tuple[float, ...] = (0.0,),
-                      condition_t_max: tuple[int | None | str, ...] = ("default",)) -> dict[str, Any]:
+                      condition_t_max: tuple[int | None | str, ...] = ("default",),
+                      guidance_scales: tuple[float, ...] = (1.0,),
+                      length_boxes: tuple[float | None | str, ...] = ("default",)) -> dict[str, Any]:
     """Checkpoints side by side on ``n_parts`` parts of ``split`` (evenly spaced in id order, so every
     category appears); one torch thread. Per checkpoint, full condition and null condition:
 
@@ -405,8 +412,12 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
     * ``dev``: mean |g(x) - c| per parameter (g = ``measure_cloud``, c = the B-Rep value);
     * ``seconds``: wall time of the sampling (n_parts shapes);
     * the sample figures again with suffix ``_eta<e>`` for each DDIM eta in ``ddim_etas`` other than 0,
-      and with suffix ``_tmax<T>`` (``_tmaxall``: every step) for each ``condition_t_max`` other
-      than "default" (``generate``'s ``CONDITION_T_MAX``).
+      with suffix ``_tmax<T>`` (``_tmaxall``: every step) for each ``condition_t_max`` other
+      than "default" (``generate``'s ``CONDITION_T_MAX``), with suffix ``_w<w>`` for each
+      classifier-free guidance scale in ``guidance_scales`` other than 1 (the null condition's
+      figures are its w = 1 ones: guidance changes nothing there), and with suffix
+      ``_box<m>`` (``_nobox``: None) for each length-box margin in ``length_boxes`` other
+      than "default" (``generate``'s ``LENGTH_BOX_MARGIN``; no effect on the null condition).
 
     ``res["oracle"]["mse_t<t>"]`` is the eps-MSE of the Bayes-optimal denoiser that knows each part
     (``_oracle_eps``), with the same noise: the floor no network can beat. At small t it is
@@ -429,7 +440,8 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
     lo, hi = pts.amin(1, keepdim=True) - margin_mm, pts.amax(1, keepdim=True) + margin_mm
     res: dict[str, Any] = {"split": split, "parts": [val.ids[i] for i in idx.tolist()], "steps": steps,
                            "margin_mm": margin_mm, "timesteps": list(timesteps), "models": {}, "oracle": {},
-                           "ddim_etas": list(ddim_etas), "condition_t_max": list(condition_t_max)}
+                           "ddim_etas": list(ddim_etas), "condition_t_max": list(condition_t_max),
+                           "guidance_scales": list(guidance_scales), "length_boxes": list(length_boxes)}
     for name, path in checkpoints.items():
         ck = load_default_model(path)
         scale = ck.coord_scale_mm
@@ -453,10 +465,15 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
                     ab = float(ck.scheduler.alphas_cumprod[t])  # x0_hat - x0 = -sqrt((1 - ab) / ab) (eps_hat - eps)
                     r[f"x0_rms_mm_t{t}"] = scale * (r[f"mse_t{t}"] * (1.0 - ab) / ab) ** 0.5
             _sample(ck, c[slice(0, 1)], 1, seed, correction=False)  # warm-up (lazy imports, thread pool)
-            for eta, tmax in [(e, m) for m in condition_t_max for e in ddim_etas]:
+            for eta, tmax, w, box in _variants(ddim_etas, condition_t_max, guidance_scales, length_boxes):
+                sfx = _variant_suffix(eta, tmax, w, box)
+                base = _variant_suffix(eta, tmax, 1.0, length_boxes[0])
+                if label == "null" and "seconds" + base in r:  # no length, and eps_u + w (eps_u - eps_u)
+                    r.update({key + sfx: r[key + base] for key in _SAMPLE_KEYS})
+                    continue
                 t0 = time.perf_counter()
-                x = torch.as_tensor(_sample(ck, c, steps, seed, correction=False, ddim_eta=eta, condition_t_max=tmax))
-                sfx = _variant_suffix(eta, tmax)
+                x = torch.as_tensor(_sample(ck, c, steps, seed, correction=False, ddim_eta=eta, condition_t_max=tmax,
+                                            guidance_scale=w, length_box=box))
                 r["seconds" + sfx] = time.perf_counter() - t0
                 out = ((x < lo) | (x > hi)).any(-1).double().mean(1)
                 r["outside" + sfx] = float(out.mean())
@@ -470,10 +487,23 @@ def compare_denoisers(checkpoints: dict[str, str], data: str, split: str = "val"
     return res
 
 
-def _variant_suffix(eta: float, tmax: int | None | str) -> str:
+_SAMPLE_KEYS = ("seconds", "outside", "outside_per_part", "cd_mm", "dev")
+
+
+def _variants(etas: Any, tmaxes: Any, scales: Any, boxes: Any = ("default",)
+              ) -> list[tuple[float, int | None | str, float, float | None | str]]:
+    """Sampler variants of ``compare_denoisers``: every (DDIM eta, condition interval, guidance,
+    length box), with w = 1 and the first box first (the null condition's other rows copy it)."""
+    ws = sorted(set(scales), key=lambda w: (w != 1.0, list(scales).index(w)))
+    return [(e, m, w, b) for m in tmaxes for e in etas for w in ws for b in dict.fromkeys(boxes)]
+
+
+def _variant_suffix(eta: float, tmax: int | None | str, w: float = 1.0, box: float | None | str = "default") -> str:
     """Result-key suffix of a sampler variant of ``compare_denoisers``."""
     sfx = "" if eta == 0 else f"_eta{eta:g}"
-    return sfx if tmax == "default" else sfx + ("_tmaxall" if tmax is None else f"_tmax{tmax}")
+    sfx = sfx if tmax == "default" else sfx + ("_tmaxall" if tmax is None else f"_tmax{tmax}")
+    sfx = sfx if w == 1.0 else sfx + f"_w{w:g}"
+    return sfx if box == "default" else sfx + ("_nobox" if box is None else f"_box{box:g}")
 
 
 def _oracle_eps(dense: Any, x0: Any, noise: Any, abar: float, chunk: int = 256) -> Any:
@@ -515,10 +545,13 @@ def compare_markdown(res: dict[str, Any]) -> str:
         lines.append("| eps-MSE floor (oracle that knows the part) t = " + ", ".join(str(t) for t in res["timesteps"])
                      + " | " + ", ".join(f"{res['oracle'][f'mse_t{t}']:.3f}" for t in res["timesteps"])
                      + " |" + " |" * (len(cols) - 1))
-    for eta, tmax in [(e, m) for m in res.get("condition_t_max", ["default"]) for e in res.get("ddim_etas", [0.0])]:
-        sfx = _variant_suffix(eta, tmax)
+    for eta, tmax, w, box in _variants(res.get("ddim_etas", [0.0]), res.get("condition_t_max", ["default"]),
+                                       res.get("guidance_scales", [1.0]), res.get("length_boxes", ["default"])):
+        sfx = _variant_suffix(eta, tmax, w, box)
         tag = ("" if eta == 0 else f", DDIM eta {eta:g}") + (
-            "" if tmax == "default" else ", condition at every t" if tmax is None else f", condition at t <= {tmax}")
+            "" if tmax == "default" else ", condition at every t" if tmax is None else f", condition at t <= {tmax}") + (
+            "" if w == 1.0 else f", guidance w {w:g}") + (
+            "" if box == "default" else ", no length box" if box is None else f", length box {box:g}")
         add(f"% points > {res['margin_mm']:g} mm outside the bbox{tag}", lambda r, s=sfx: 100 * r["outside" + s], ".1f")
         add(f"CD to the part (mm, centred){tag}", lambda r, s=sfx: r["cd_mm" + s], ".1f")
         for n in PARAMETER_NAMES:
@@ -532,13 +565,20 @@ def _tmax_arg(v: str) -> int | None | str:
     return v if v == "default" else None if v == "all" else int(v)
 
 
+def _box_arg(v: str) -> float | None | str:
+    """``--length-box`` value: "default", "off" (None: no box) or a margin."""
+    return v if v == "default" else None if v == "off" else float(v)
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from paramcad.io.atomic import write_json_atomic, write_text_atomic
 
     cks = dict(item.split("=", 1) for item in args.checkpoint)
     res = compare_denoisers(cks, args.data, args.split, args.parts, args.steps, timesteps=tuple(args.timesteps),
                             seed=args.seed, ddim_etas=tuple(args.ddim_eta),
-                            condition_t_max=tuple(_tmax_arg(v) for v in args.condition_t_max))
+                            condition_t_max=tuple(_tmax_arg(v) for v in args.condition_t_max),
+                            guidance_scales=tuple(args.guidance),
+                            length_boxes=tuple(_box_arg(v) for v in args.length_box))
     md = compare_markdown(res)
     if args.out:
         out = Path(args.out)
@@ -632,6 +672,11 @@ def register(bsub: argparse._SubParsersAction) -> None:
     c.add_argument("--condition-t-max", nargs="+", default=["default"], metavar="T",
                    help="condition intervals to sample with: 'default' (generate's CONDITION_T_MAX), "
                         "'all' (every step, the paper) or a timestep")
+    c.add_argument("--guidance", type=float, nargs="+", default=[1.0], metavar="W",
+                   help="classifier-free guidance scales to sample with (1: plain conditional, generate's default)")
+    c.add_argument("--length-box", nargs="+", default=["default"], metavar="M",
+                   help="length-box margins to sample with: 'default' (generate's LENGTH_BOX_MARGIN), "
+                        "'off' (no box, the paper) or a margin")
     c.add_argument("--out", help="folder for compare.json and compare.md")
     c.set_defaults(func=_cmd_compare)
     t = bsub.add_parser("generate-step", help="milliseconds of one denoiser call, with and without local blocks")

@@ -29,7 +29,8 @@ from paramcad.generate.schedulers import DDIMScheduler
 from paramcad.generate.upsample import MAX_POINTS, MIN_POINTS, resample
 from paramcad.spec.params import PARAMETER_NAMES
 
-__all__ = ["Generation", "generate", "CLIP_X0", "CONDITION_T_MAX", "DEFAULT_CHECKPOINT", "load_default_model", "as_design_spec", "sampling_scheduler"]
+__all__ = ["Generation", "generate", "CLIP_X0", "CONDITION_T_MAX", "LENGTH_BOX_MARGIN", "DEFAULT_CHECKPOINT",
+           "load_default_model", "as_design_spec", "sampling_scheduler"]
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "denoiser"
 BASE_POINTS = 2048
@@ -44,6 +45,16 @@ further from the part than the null one at t >= 850 (x0_hat RMS error 69 against
 t = 850, 12 validation parts), and dropping it above 600 lowered every mean |g - c| but
 curvature and symmetry at 200 DDIM steps (length 130 -> 105 mm, volume 322 -> 207 cm^3;
 docs/generate.md, "A limited condition interval")."""
+LENGTH_BOX_MARGIN = 1.05
+"""Where the request gives the length L, x0_hat is clamped at every step to the cube
+[-1.05 L / 2, 1.05 L / 2]^3 mm about the bounding-box centre (ours; ``sampling.x0_bound``):
+the training frame centres each part's box with its length along an axis, and 1.05 holds
+99 % of the training parts whole (the 99th percentile of max |coordinate| / (L / 2) is
+1.058; the largest 1.12). The shipped model's clouds are otherwise too large and diffuse
+(g length above c on 21 of 24 test parts, by about 100 mm on the three smallest); on 12
+validation parts at 200 DDIM steps the box lowered the Chamfer distance to the part
+23.2 -> 15.9 mm and |g - c| length 105 -> 10 mm, volume 207 -> 162 cm^3 (docs/generate.md,
+"The length box")."""
 
 
 @dataclass(frozen=True)
@@ -149,6 +160,7 @@ def generate(
     correction_max_step: float | None = 0.005,
     ddim_eta: float = 0.0,
     condition_t_max: int | None = CONDITION_T_MAX,
+    length_box: float | None = LENGTH_BOX_MARGIN,
 ) -> Generation:
     """Generate ``n`` point clouds (mm) of the part ``spec`` asks for.
 
@@ -168,6 +180,9 @@ def generate(
         outside the part, docs/generate.md "Known limits").
     condition_t_max : the condition reaches the network only at t <= this
         (``CONDITION_T_MAX``); None: at every step (the paper).
+    length_box : where the spec gives the length L, x0_hat is held inside the cube of
+        side ``length_box`` x L about the centre at every step (``LENGTH_BOX_MARGIN``;
+        None: no box, the paper).
     """
     t0 = time.time()
     for name, v, lo in (("n", n, 1), ("steps", steps, 1), ("seed", seed, 0)):
@@ -185,7 +200,8 @@ def generate(
                  eta_correction=eta_correction, correction=correction, correction_steps=correction_steps,
                  batch_size=None if cond is not None else n, generator=torch.Generator().manual_seed(seed),
                  measure_fn=measure_cloud, num_threads=num_threads, clip_x0=clip_x0,
-                 correction_max_step=correction_max_step, eta=ddim_eta, condition_t_max=condition_t_max)
+                 correction_max_step=correction_max_step, eta=ddim_eta, condition_t_max=condition_t_max,
+                 length_box=length_box)
     base = out.points_mm.detach()
     with torch.no_grad():
         measured = measure_cloud(base.double()).numpy()

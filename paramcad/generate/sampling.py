@@ -37,6 +37,16 @@ measure its effect (``SampleOutput.l_cons``, ``l_cons_trace``). Too large a
 step overshoots and diverges (plain gradient descent on a quadratic); on the
 toy test, eta = 0.1 converged and eta = 10 diverged.
 
+Length box (``length_box``, ours; on in ``generate``): where the request gives the
+length L, x0_hat is clamped at every step to the cube [-m L / 2, m L / 2]^3 (mm), m the
+margin, and eps re-derived from it, the same operation as ``clip_x0`` with a bound per
+sample. The training frame centres every part's bounding box at the origin with its
+length along an axis, so a part of length L lies in that cube (m = 1.05 holds 99 % of
+the training parts whole; the rest stick out by at most 12 %): the clamp projects the
+estimate onto shapes of the requested size, a hard form of the constraint Formula 10
+steers towards (projected sampling, Christopher et al. 2024). docs/generate.md has the
+measured effect.
+
 Cost: ``measure_cloud`` takes ~0.2 s forward + 0.03 s backward at 2,048
 points on one thread, ~20x the network; ``correction_steps=k`` corrects only
 the last k steps, where x0_hat is sharp enough for the measurement to mean
@@ -45,14 +55,16 @@ something.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
 import torch
 
 from paramcad.errors import ParamCadError
-from paramcad.generate.conditioning import Condition
+from paramcad.generate.conditioning import Condition, denormalise_params
 from paramcad.generate.schedulers import DDIMScheduler
+from paramcad.generate.schedulers._common import clamp_x0
 from paramcad.spec.params import normalisation_vector
 
 __all__ = [
@@ -64,6 +76,7 @@ __all__ = [
     "guided_eps",
     "consistency_loss",
     "default_measure_fn",
+    "x0_bound",
     "CORRECTION_GRADS",
     "EpsModel",
 ]
@@ -218,6 +231,7 @@ def sample(
     clip_x0: float | None = None,
     correction_max_step: float | None = 0.005,
     condition_t_max: int | None = None,
+    length_box: float | None = None,
 ) -> SampleOutput:
     """Generate point clouds for ``cond`` (B requests) by DDIM with guidance and Formula 10.
 
@@ -249,6 +263,10 @@ def sample(
         the null condition above (a limited interval, as Kynkaenniemi et al. 2024 do for
         guidance); None: at every step (the paper). Formula 10 still uses ``cond`` at
         every step. ``generate`` passes ``CONDITION_T_MAX`` (docs/generate.md).
+    length_box : margin m of the length box (module docstring): where ``cond`` gives the
+        length L, x0_hat is clamped to [-m L / 2, m L / 2] mm per coordinate at every step
+        (with ``clip_x0``, the tighter bound holds). None (default): no box. ``generate``
+        passes ``LENGTH_BOX_MARGIN``.
     num_threads : torch CPU threads for this call (restored after); None keeps
         the current setting (on a loaded 2-core machine 1 was often faster than 2).
     ``l_cons`` of the result is computed when a measurement was used (correction
@@ -262,7 +280,8 @@ def sample(
         try:
             return sample(model, scheduler, cond, n_points, steps, guidance_scale, eta_correction, correction,
                           generator, measure_fn, correction_grad, batch_size, x_T, eta, return_trace,
-                          coord_scale_mm, correction_steps, None, clip_x0, correction_max_step, condition_t_max)
+                          coord_scale_mm, correction_steps, None, clip_x0, correction_max_step, condition_t_max,
+                          length_box)
         finally:
             torch.set_num_threads(before)
     _check_common(model, scheduler, cond, guidance_scale)
@@ -286,6 +305,9 @@ def sample(
         raise SamplingError(f"condition_t_max must be None or an int >= 0, got {condition_t_max!r}")
     device = _device(model)
     scale = _coord_scale(model, coord_scale_mm)
+    bound = x0_bound(cond, scale, clip_x0, length_box)
+    if isinstance(bound, torch.Tensor):
+        bound = bound.to(device)
     if x_T is None:
         x = torch.randn(B, n_points, 3, generator=generator).to(device)
     else:
@@ -319,9 +341,9 @@ def sample(
                 eps = guided_eps(model, x, t, net_cond(t), guidance_scale)
                 # 2. DDIM step (eq. 12, eta = 0 by default).
                 x0_hat = scheduler.predict_x0(eps, t, x)
-                if clip_x0 is not None:
-                    x0_hat = x0_hat.clamp(-clip_x0, clip_x0)
-                x_prev = scheduler.step(eps, t, x, eta=eta, generator=generator, clip_x0=clip_x0)
+                if bound is not None:
+                    x0_hat = clamp_x0(x0_hat, bound)
+                x_prev = scheduler.step(eps, t, x, eta=eta, generator=generator, clip_x0=bound)
             if not want_trace:
                 x = x_prev
                 continue
@@ -369,6 +391,34 @@ def sample(
         l_cons=l_cons,
         l_cons_trace=torch.stack(trace) if trace else None,
     )
+
+
+def x0_bound(cond: Condition | None, coord_scale_mm: float, clip_x0: float | None = None,
+             length_box: float | None = None) -> float | torch.Tensor | None:
+    """The clamp of x0_hat in model units: ``clip_x0`` alone, or with the length box (B, 1, 1).
+
+    cond : the request (its length, mm, where given); coord_scale_mm : mm per model unit.
+    length_box : margin m; each sample whose request gives the length L gets the bound
+        min(clip_x0, m L / 2 / coord_scale_mm), the others clip_x0 (inf where None).
+    Returns None when nothing is clamped.
+    """
+    if clip_x0 is not None and (isinstance(clip_x0, bool) or not isinstance(clip_x0, (int, float))
+                                or not clip_x0 > 0):
+        raise SamplingError(f"clip_x0 must be a positive number or None, got {clip_x0!r}")
+    if length_box is None:
+        return clip_x0
+    if isinstance(length_box, bool) or not isinstance(length_box, (int, float)) or not length_box > 0:
+        raise SamplingError(f"length_box must be a positive margin or None, got {length_box!r}")
+    if cond is None or not bool(cond.param_mask[:, 0].any()):
+        return clip_x0
+    length_mm = denormalise_params(cond.params)[:, 0].double()
+    half = torch.where(cond.param_mask[:, 0], length_box * length_mm / 2 / coord_scale_mm,
+                       torch.full_like(length_mm, math.inf))
+    if clip_x0 is not None:
+        half = half.clamp(max=float(clip_x0))
+    if not bool((half > 0).all()):
+        raise SamplingError(f"the length box needs positive requested lengths, got {length_mm.tolist()} mm")
+    return half.to(torch.float32).view(-1, 1, 1)
 
 
 @torch.no_grad()

@@ -19,7 +19,8 @@ import torch
 
 from paramcad.errors import ParamCadError
 
-__all__ = ["SchedulerError", "make_betas", "BETA_SCHEDULES", "check_timestep", "coef", "check_same_shape"]
+__all__ = ["SchedulerError", "make_betas", "BETA_SCHEDULES", "check_timestep", "coef", "check_same_shape",
+           "clamp_x0"]
 
 BETA_SCHEDULES: tuple[str, ...] = ("linear", "scaled_linear", "cosine")
 
@@ -103,6 +104,27 @@ def check_same_shape(**tensors: torch.Tensor) -> None:
         shapes[name] = tuple(x.shape)
     if len(set(shapes.values())) > 1:
         raise SchedulerError("shape mismatch: " + ", ".join(f"{k} {v}" for k, v in shapes.items()))
+
+
+def clamp_x0(x0: torch.Tensor, bound: float | torch.Tensor) -> torch.Tensor:
+    """x0 clamped to [-bound, bound] per coordinate (diffusers' ``clip_sample``).
+
+    bound : a positive number, or a tensor of positive entries (``inf``: no clip)
+        broadcastable to x0, e.g. (B, 1, 1) for one bound per sample.
+    """
+    if isinstance(bound, torch.Tensor):
+        if bound.is_complex() or not bool((bound > 0).all()) or bool(torch.isnan(bound).any()):
+            raise SchedulerError("clip_x0 tensor entries must be positive (inf: no clip)")
+        try:
+            torch.broadcast_shapes(bound.shape, x0.shape)
+        except RuntimeError:
+            raise SchedulerError(f"clip_x0 of shape {tuple(bound.shape)} does not broadcast to "
+                                 f"{tuple(x0.shape)}") from None
+        b = bound.to(device=x0.device, dtype=x0.dtype)
+        return torch.minimum(torch.maximum(x0, -b), b)
+    if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not bound > 0:
+        raise SchedulerError(f"clip_x0 must be a positive number, a tensor of them, or None, got {bound!r}")
+    return x0.clamp(-bound, bound)
 
 
 class ClosedForms:

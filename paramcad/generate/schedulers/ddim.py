@@ -31,7 +31,7 @@ from paramcad.generate.schedulers._common import (
     SchedulerError,
     check_same_shape,
     check_timestep,
-    coef,
+    clamp_x0,
     make_betas,
 )
 
@@ -150,7 +150,7 @@ class DDIMScheduler(ClosedForms):
         eta: float = 0.0,
         generator: torch.Generator | None = None,
         noise: torch.Tensor | None = None,
-        clip_x0: float | None = None,
+        clip_x0: float | torch.Tensor | None = None,
     ) -> torch.Tensor:
         """One DDIM step x_t -> x_{t_prev}; deterministic for ``eta = 0`` (the paper's setting).
 
@@ -159,6 +159,8 @@ class DDIMScheduler(ClosedForms):
             and eps re-derived from it (``clip_sample`` of diffusers): a point
             whose estimate at high noise lands far outside any part is pulled
             back instead of being carried out of the training distribution.
+            A tensor (broadcastable to x_t, e.g. (B, 1, 1)) gives each sample
+            its own bound (``sampling.x0_bound``); ``inf`` entries do not clip.
         """
         check_same_shape(eps=eps, x_t=x_t)
         if not (isinstance(eta, (int, float)) and 0.0 <= eta <= 1.0) or isinstance(eta, bool):
@@ -171,9 +173,7 @@ class DDIMScheduler(ClosedForms):
         # 3. Predicted x_0 (eq. 12, "predicted x_0").
         x0 = (x_t - (1.0 - ab).sqrt().to(x_t.dtype) * eps) / ab.sqrt().to(x_t.dtype)
         if clip_x0 is not None:
-            if isinstance(clip_x0, bool) or not isinstance(clip_x0, (int, float)) or not clip_x0 > 0:
-                raise SchedulerError(f"clip_x0 must be a positive number or None, got {clip_x0!r}")
-            x0 = x0.clamp(-clip_x0, clip_x0)
+            x0 = clamp_x0(x0, clip_x0)
             eps = (x_t - ab.sqrt().to(x_t.dtype) * x0) / (1.0 - ab).sqrt().to(x_t.dtype)
         # 4. sigma_t (eq. 16); 0 for eta = 0.
         sigma = eta * ((1.0 - ab_prev) / (1.0 - ab) * (1.0 - ab / ab_prev)).clamp_min(0.0).sqrt()

@@ -1,0 +1,29 @@
+"""The sampler variants of ``paramcad benchmark generate-compare``: keys and order (pure functions)."""
+
+from paramcad.benchmarks.generate import _variant_suffix, _variants
+
+
+def test_plain_variant_has_no_suffix_and_each_change_its_own():
+    assert _variant_suffix(0.0, "default") == ""
+    assert _variant_suffix(0.0, "default", 1.0) == ""
+    assert _variant_suffix(1.0, "default") == "_eta1"
+    assert _variant_suffix(0.0, None) == "_tmaxall"
+    assert _variant_suffix(0.0, 400, 2.0) == "_tmax400_w2"
+    assert _variant_suffix(0.5, None, 1.5) == "_eta0.5_tmaxall_w1.5"
+    assert _variant_suffix(0.0, "default", 1.0, None) == "_nobox"
+    assert _variant_suffix(0.0, 600, 2.0, 1.0) == "_tmax600_w2_box1"
+
+
+def test_variants_put_w_1_first_for_each_sampler_so_the_null_rows_can_copy_it():
+    v = _variants((0.0, 1.0), ("default", None), (3.0, 1.0, 2.0), ("default", None))
+    assert len(v) == 24
+    for i in range(0, 24, 6):  # each (eta, interval) block: w = 1 with the first box first, then the others
+        assert [(w, b) for _, _, w, b in v[i:i + 6]] == [(1.0, "default"), (1.0, None), (3.0, "default"),
+                                                         (3.0, None), (2.0, "default"), (2.0, None)]
+        assert len({(e, m) for e, m, _, _ in v[i:i + 6]}) == 1
+    suffixes = [_variant_suffix(*x) for x in v]
+    assert len(set(suffixes)) == len(suffixes)
+
+
+def test_variants_without_w_1_run_only_the_given_scales():
+    assert [w for _, _, w, _ in _variants((0.0,), ("default",), (2.0,))] == [2.0]
