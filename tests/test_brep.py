@@ -211,3 +211,66 @@ def test_tight_sewing_finds_nothing_to_sew():
         sew.Add(face)
     sew.Perform()
     assert sew.NbFreeEdges() == 0 and sew.NbMultipleEdges() == 0 and sew.NbDegeneratedShapes() == 0
+
+
+def test_distances_to_faces_match_the_analytic_distance_to_trimmed_box_faces():
+    """Box 10 x 20 x 30 mm about the origin: a point off the +x face by a, level with it, is a
+    from that face; shifted past the +y edge by b it is hypot(a, b) from both; against the +y
+    face alone a point level with the +x face is hypot(a, 10 - y) away (the trimmed face, not
+    its plane, which would say 10 - y)."""
+    import build123d as bd
+
+    from paramcad.brep.check import distances_to_faces
+
+    box = bd.Box(10, 20, 30)
+    faces = [f.wrapped for f in box.faces()]
+    xp = next(i for i, f in enumerate(box.faces()) if f.normal_at().X > 0.5)
+    yp = next(i for i, f in enumerate(box.faces()) if f.normal_at().Y > 0.5)
+    a, b, y = 0.3, 0.4, 3.0
+    pts = np.array([[5 + a, 0.0, 1.0], [5 + a, 10 + b, 2.0], [5 + a, 10 + b, 2.0], [5 + a, y, 0.0],
+                    [5 + a, y, 0.0]])
+    cand = [[xp], [xp], [yp], [yp], [yp, xp]]
+    d = distances_to_faces(pts, cand, faces)
+    np.testing.assert_allclose(d, [a, np.hypot(a, b), np.hypot(a, b), np.hypot(a, 10 - y), a], atol=1e-7)
+    all_faces = [list(range(6))] * len(pts)  # every face: the box distance prunes, the answer is the same
+    np.testing.assert_allclose(distances_to_faces(pts, all_faces, faces), [a, np.hypot(a, b), np.hypot(a, b), a, a],
+                               atol=1e-7)
+    with pytest.raises(ValueError, match="candidate"):
+        distances_to_faces(pts[:1], [[]], faces)
+
+
+def test_samples_over_the_tolerance_are_measured_again_against_their_and_the_neighbours_faces():
+    """On a fitted open box shell: samples planted over the tolerance come back within it (the
+    fit is within 0.05 mm), never below their exact distance to the whole shell, and the
+    others and the per-patch maxima follow."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeVertex
+    from OCP.BRepExtrema import BRepExtrema_DistShapeShape
+    from OCP.TopAbs import TopAbs_SHELL
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.gp import gp_Pnt
+
+    from paramcad.brep.check import mesh_to_faces
+    from paramcad.brep.fit import BARYCENTRIC
+    from paramcad.brep.mesh import mesh_topology
+
+    r = _result("box_shell", 0.0)
+    v, f = _mesh("box_shell", 0.0)
+    topo = mesh_topology(v, f)
+    seg = r.segmentation
+    faces_of = seg.patch_faces()
+    tri = np.concatenate(faces_of)  # patch order, 7 samples per triangle
+    d = np.zeros(7 * len(tri))
+    hot = np.random.default_rng(0).choice(len(d), 40, replace=False)
+    d[hot] = 1.0
+    new, per, n = mesh_to_faces(topo, seg, r.faces, d, 0.05)
+    assert n == 40
+    assert np.all(new[np.setdiff1d(np.arange(len(d)), hot)] == 0.0) and np.all(new[hot] <= 0.05)
+    owner = np.repeat(np.arange(seg.n_patches), [7 * len(x) for x in faces_of])
+    want = np.zeros(seg.n_patches)
+    np.maximum.at(want, owner, new)
+    np.testing.assert_array_equal(per, want)
+    shell = TopExp_Explorer(r.solid, TopAbs_SHELL).Current()
+    for i in hot[:10]:
+        x = BARYCENTRIC[i % 7] @ v[f[tri[i // 7]]]
+        ext = BRepExtrema_DistShapeShape(BRepBuilderAPI_MakeVertex(gp_Pnt(*map(float, x))).Vertex(), shell)
+        assert ext.Value() <= new[i] + 1e-9

@@ -853,20 +853,26 @@ def test_a_face_over_the_tolerance_too_small_to_split_is_merged_into_a_neighbour
     brep = sys.modules["paramcad.brep"]
     v, f = _icosphere(4)
     cfg = dataclasses.replace(SMALL, min_patch_faces=60)
-    real_check, real_refine = brep.mesh_to_brep, brep.refine_segmentation
+    real_check, real_again, real_refine = brep.mesh_to_brep, brep.mesh_to_faces, brep.refine_segmentation
     state: dict = {}
 
     def check(topo, seg, geo, surfaces, tol, **kw):
-        d, per, n_exact = real_check(topo, seg, geo, surfaces, tol, **kw)
+        out = real_check(topo, seg, geo, surfaces, tol, **kw)
         if "q" not in state:  # the first check: the smallest free-form face is found over
             n_f = np.bincount(seg.labels, minlength=seg.n_patches)
             free = np.flatnonzero((seg.patch_primitive < 0) & (geo.bounds <= tol))
             q = int(free[np.argmin(n_f[free])])
             assert n_f[q] < 2 * cfg.min_patch_faces
             state.update(q=q, faces=np.flatnonzero(seg.labels == q), n=seg.n_patches)
+        return out
+
+    def again(topo, seg, faces, d, tol):
+        d, per, n = real_again(topo, seg, faces, d, tol)
+        if "q" in state and not state.get("planted"):
+            state["planted"] = True
             per = per.copy()
-            per[q] = 4 * tol
-        return d, per, n_exact
+            per[state["q"]] = 4 * tol
+        return d, per, n
 
     def refine(topo, seg, config, **kw):
         if "q" in state:
@@ -877,6 +883,7 @@ def test_a_face_over_the_tolerance_too_small_to_split_is_merged_into_a_neighbour
         return out
 
     monkeypatch.setattr(brep, "mesh_to_brep", check)
+    monkeypatch.setattr(brep, "mesh_to_faces", again)
     monkeypatch.setattr(brep, "refine_segmentation", refine)
     r = fit_brep(v, f, cfg)
     first = state["calls"][0]

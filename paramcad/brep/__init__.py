@@ -45,6 +45,7 @@ from paramcad.brep.check import (
     brep_to_mesh,
     deviation_stats,
     mesh_to_brep,
+    mesh_to_faces,
     topology_status,
     volume_area,
 )
@@ -239,6 +240,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                 continue
         t = time.perf_counter()
         d_m2b, per_m2b, n_exact = mesh_to_brep(topo, seg, geo, built.surfaces, tol, cache=surface_cache)
+        d_m2b, per_m2b, _ = mesh_to_faces(topo, seg, built.faces, d_m2b, tol)
         areas = np.bincount(seg.labels, weights=topo.areas, minlength=seg.n_patches)
         d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples)
         sec["check"] += time.perf_counter() - t

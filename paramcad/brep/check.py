@@ -15,6 +15,14 @@ Distances, both ways, on points of the actual OCCT geometry:
   whose bound exceeds ``exact_above * tolerance`` is then projected onto the
   face's ``Geom_Surface`` with ``GeomAPI_ProjectPointOnSurf`` and takes the
   exact distance. Points under that threshold keep their (upper) bound.
+  A point still over the tolerance then takes its exact distance to the
+  *trimmed* faces of its own patch and of the patches that share a border with
+  it (``BRepExtrema_DistShapeShape``, :func:`mesh_to_faces`), the smallest of
+  them: the surface of its own patch is neither the whole solid (a point by a
+  border is often nearer the neighbour's face) nor the trimmed face (the
+  projection may land outside the face's wire). For these points the result is
+  the distance to a subset of the solid's faces, so never below their distance
+  to the solid.
 * B-Rep -> mesh: a UV grid on every face, kept where ``IntTools_FClass2d``
   classifies it inside the face's wire, evaluated on the face's surface, plus
   points along every edge's 3D curve; each point's exact distance to the
@@ -42,6 +50,8 @@ __all__ = [
     "topology_status",
     "volume_area",
     "mesh_to_brep",
+    "mesh_to_faces",
+    "distances_to_faces",
     "brep_to_mesh",
     "deviation_stats",
 ]
@@ -281,6 +291,79 @@ def mesh_to_brep(
         per_patch[p] = d.max()
         out.append(d)
     return np.concatenate(out), per_patch, n_exact
+
+
+def distances_to_faces(points: np.ndarray, candidates: Sequence[Sequence[int]], faces: Sequence[Any]) -> np.ndarray:
+    """Exact distance (mm) of each point to the nearest of its candidate trimmed faces.
+
+    points : (k, 3) mm; candidates : k lists of indices into ``faces`` (TopoDS_Face),
+    each non-empty. A face whose bounding box is farther than the best distance so far
+    is skipped (the box distance is a lower bound).
+    """
+    from OCP.Bnd import Bnd_Box
+    from OCP.BRepBndLib import BRepBndLib
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeVertex
+    from OCP.BRepExtrema import BRepExtrema_DistShapeShape
+    from OCP.gp import gp_Pnt
+
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(candidates) != len(pts):
+        raise ValueError(f"{len(candidates)} candidate lists for {len(pts)} points")
+    boxes: dict[int, np.ndarray] = {}
+
+    def box(f: int) -> np.ndarray:
+        if f not in boxes:
+            b = Bnd_Box()
+            BRepBndLib.Add_s(faces[f], b)
+            lo, hi = b.CornerMin(), b.CornerMax()
+            boxes[f] = np.array([lo.X(), lo.Y(), lo.Z(), hi.X(), hi.Y(), hi.Z()])
+        return boxes[f]
+
+    out = np.full(len(pts), np.inf)
+    for i, (q, cand) in enumerate(zip(pts, candidates)):
+        if not len(cand):
+            raise ValueError(f"point {i} has no candidate face")
+        gaps = [float(np.linalg.norm(np.maximum(0.0, np.maximum(box(f)[:3] - q, q - box(f)[3:])))) for f in cand]
+        vertex = None
+        for gap, f in sorted(zip(gaps, cand)):
+            if gap >= out[i]:
+                break
+            if vertex is None:
+                vertex = BRepBuilderAPI_MakeVertex(gp_Pnt(*map(float, q))).Vertex()
+            ext = BRepExtrema_DistShapeShape(vertex, faces[f])
+            if ext.IsDone() and ext.NbSolution() > 0:
+                out[i] = min(out[i], float(ext.Value()))
+    return out
+
+
+def mesh_to_faces(
+    topo: MeshTopology, seg: Segmentation, faces: Sequence[Any], d: np.ndarray, tolerance: float
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Mesh -> B-Rep distances of ``mesh_to_brep`` with every sample over ``tolerance`` measured
+    again against the trimmed faces of its own patch and its border neighbours (module docstring).
+
+    faces : the solid's TopoDS_Face per patch (``BuiltSolid.faces``); d : ``mesh_to_brep``'s
+    distances (7 per triangle, patch order). Returns the distances, the largest per patch and
+    the number of samples measured again.
+    """
+    faces_of = seg.patch_faces()
+    sizes = np.array([7 * len(f) for f in faces_of], dtype=np.int64)
+    owner = np.repeat(np.arange(seg.n_patches), sizes)
+    hot = np.flatnonzero(d > tolerance)
+    d = d.copy()
+    if len(hot):
+        nbrs: list[set[int]] = [{p} for p in range(seg.n_patches)]
+        for bd in seg.borders:
+            nbrs[bd.left].add(bd.right)
+            nbrs[bd.right].add(bd.left)
+        start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        local = hot - start[owner[hot]]
+        tri = np.array([faces_of[p][k // 7] for p, k in zip(owner[hot], local)], dtype=np.int64)
+        pts = np.einsum("kj,kjd->kd", BARYCENTRIC[local % 7], topo.vertices[topo.faces[tri]])
+        d[hot] = distances_to_faces(pts, [sorted(nbrs[p]) for p in owner[hot]], faces)
+    per_patch = np.zeros(seg.n_patches)
+    np.maximum.at(per_patch, owner, d)
+    return d, per_patch, len(hot)
 
 
 def _patch_key(faces: np.ndarray, fg: Any, tolerance: float, exact_above: float) -> bytes:
