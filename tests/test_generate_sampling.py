@@ -14,6 +14,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from paramcad.generate.conditioning import Condition
 from paramcad.generate.model import Denoiser, DenoiserConfig
@@ -392,3 +394,30 @@ def test_length_box_holds_each_sample_inside_its_requested_length():
     torch.testing.assert_close(boxed[1], free[1])
     with pytest.raises(SamplingError, match="length_box"):
         sample(GaussianEps(s), s, cond, length_box=-1.0, **kw)
+
+
+@settings(max_examples=40, deadline=None)
+@given(lengths=st.lists(st.one_of(st.none(), st.floats(10.0, 500.0)), min_size=1, max_size=5),
+       margin=st.floats(0.5, 2.0), clip=st.one_of(st.none(), st.floats(0.05, 5.0)))
+def test_property_the_length_box_never_loosens_the_clamp_and_bounds_only_given_lengths(lengths, margin, clip):
+    """For any batch of requests (length given or not), margin and clip_x0: each bound is
+    min(clip, m L / 2 / scale) where L is given and clip (inf) elsewhere, positive, and clamping
+    with it keeps every coordinate inside it and leaves coordinates already inside unchanged."""
+    from paramcad.generate.schedulers._common import clamp_x0
+
+    raw = np.full((len(lengths), 6), np.nan)
+    raw[:, 0] = [np.nan if v is None else v for v in lengths]
+    cond = Condition.from_raw(raw)
+    b = x0_bound(cond, SCALE, clip, margin)
+    if all(v is None for v in lengths):
+        assert b == clip
+        return
+    b = b.flatten()
+    for i, v in enumerate(lengths):
+        want = math.inf if v is None else margin * v / 2 / SCALE
+        want = want if clip is None else min(want, clip)
+        assert float(b[i]) == pytest.approx(want, rel=1e-6) and float(b[i]) > 0
+    x = torch.randn(len(lengths), 16, 3, generator=torch.Generator().manual_seed(len(lengths))) * 3
+    y = clamp_x0(x, b.view(-1, 1, 1))
+    inside = x.abs() <= b.view(-1, 1, 1)
+    assert bool((y.abs() <= b.view(-1, 1, 1) * (1 + 1e-6)).all()) and torch.equal(y[inside], x[inside])
