@@ -240,6 +240,27 @@ def test_fidelity_flags_a_surface_away_from_the_points():
         raise_if_failed(rep, "probe")
 
 
+def test_coverage_flags_points_the_surface_misses():
+    """The mirror of fidelity: a mesh of only the upper half of the cloud (a cap closed at
+    z = 0, where half of the points are more than 6 spacings away) fails; the whole sphere
+    passes, with every point within a spacing. ``coverage_share=None`` reports only."""
+    pts, _, _ = A.sphere(3000, radius=10.0)
+    s = trimesh.creation.icosphere(4, radius=10.0)
+    rep = mesh_report(s.vertices, s.faces, points=pts)
+    assert "coverage" not in rep["failed"] and rep["coverage"]["max_ratio"] < 1.0
+    cap = trimesh.creation.icosphere(4, radius=10.0)
+    v = cap.vertices.copy()
+    v[:, 2] = np.maximum(v[:, 2], 9.0)  # everything below z = 9 flattened onto the plane z = 9
+    # the cap is closed: every point with 9 - z beyond 6 spacings is at least that far from it
+    far = np.mean(9.0 - pts[:, 2] > 6 * rep["coverage"]["spacing"])
+    rep = mesh_report(v, cap.faces, points=pts, self_intersection=False)
+    assert far > 0.5 and "coverage" in rep["failed"] and rep["coverage"]["far_share"] >= far
+    with pytest.raises(GeometryError, match="coverage.*from the mesh"):
+        raise_if_failed({**rep, "failed": ["coverage"]}, "probe")
+    rep = mesh_report(v, cap.faces, points=pts, self_intersection=False, coverage_share=None)
+    assert "coverage" not in rep["failed"] and rep["coverage"]["far_share"] > 0.5
+
+
 def test_self_intersection_check_skipped_above_limit():
     s = trimesh.creation.icosphere(2)
     rep = mesh_report(s.vertices, s.faces, max_faces_self_intersection=10)

@@ -276,7 +276,7 @@ def reconstruct_mesh(
     cc = config.checks
     rep = mesh_report(v, f, cc.self_intersection, cc.max_faces_self_intersection,
                       points=pts, fidelity_ratio=cc.fidelity_ratio,
-                      fidelity_share=cc.fidelity_share)
+                      fidelity_share=cc.fidelity_share, coverage_share=cc.coverage_share)
     seconds["checks"] = time.perf_counter() - t
     report["checks"] = rep
     report["n_vertices"] = int(v.shape[0])

@@ -28,6 +28,15 @@ without raising. Checks, in order:
                      good reconstructions (sphere, torus, shell; 2,048 / 25,000
                      points; noise 0 / 0.2 mm) no vertex was farther than 4.3
                      spacings; on those blobs 18-19 % were beyond 5.
+``coverage``         only with ``points``, the other way round: at most
+                     ``coverage_share`` (5 %) of the points lie farther than
+                     ``fidelity_ratio`` spacings from the mesh (exact distance to
+                     the triangles). Fidelity cannot see a surface that is
+                     missing: a 2,048-point hub cap (seed 4001) whose Poisson
+                     surface closed the wrong side of a thin sheet left 19.5 %
+                     of its points beyond 6 spacings (up to 36), while six other
+                     families' meshes of the same run left none (at most 4.4)
+                     and meshes of three generated clouds 0.2-0.9 %.
 """
 
 from __future__ import annotations
@@ -41,6 +50,7 @@ __all__ = [
     "check_mesh",
     "raise_if_failed",
     "fidelity",
+    "coverage",
     "self_intersecting_pairs",
     "signed_volume",
 ]
@@ -160,6 +170,24 @@ def fidelity(vertices: np.ndarray, points: np.ndarray, ratio: float = 6.0) -> di
     return {"spacing": spacing, "max_ratio": float(d.max()), "far_share": float((d > ratio).mean())}
 
 
+def coverage(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, ratio: float = 6.0) -> dict:
+    """Distance of the input points to the mesh, in point spacings (``fidelity`` the other way).
+
+    vertices : (V, 3) float, mm; faces : (F, 3) int; points : (n, 3) float, mm (n >= 2).
+    Returns ``spacing`` (median nearest-neighbour distance of the points, mm),
+    ``max_ratio`` (largest point distance / spacing) and ``far_share`` (share of points
+    farther than ``ratio`` spacings from every triangle).
+    """
+    from scipy.spatial import cKDTree
+
+    from paramcad.metrics import point_to_surface
+
+    pts = np.asarray(points, dtype=np.float64)
+    spacing = float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
+    d = point_to_surface(pts, np.asarray(vertices, dtype=np.float64), np.asarray(faces)) / max(spacing, 1e-300)
+    return {"spacing": spacing, "max_ratio": float(d.max()), "far_share": float((d > ratio).mean())}
+
+
 def _manifold3d_status(v: np.ndarray, f: np.ndarray) -> str:
     import manifold3d
 
@@ -185,13 +213,15 @@ def mesh_report(
     points: np.ndarray | None = None,
     fidelity_ratio: float = 6.0,
     fidelity_share: float = 0.01,
+    coverage_share: float | None = 0.05,
 ) -> dict:
     """All checks of the module docstring as a dict (never raises for a bad mesh).
 
     Keys: ``shape_ok``, ``n_vertices``, ``n_faces``, ``watertight``, ``winding``,
     ``manifold3d`` (status name, ``"NoError"`` when accepted), ``volume`` (mm^3),
     ``euler``, ``degenerate_faces``, ``self_intersections`` (count, or None when
-    skipped), ``fidelity`` (see :func:`fidelity`, only with ``points``),
+    skipped), ``fidelity`` and ``coverage`` (see :func:`fidelity`, :func:`coverage`, only
+    with ``points``; ``coverage_share`` None: reported, never failed),
     ``failed`` (names of failed checks, in order).
     """
     import trimesh
@@ -230,6 +260,10 @@ def mesh_report(
         rep["fidelity"] = fidelity(v, points, fidelity_ratio)
         rep["fidelity"]["ratio"] = fidelity_ratio
         checks.append(("fidelity", rep["fidelity"]["far_share"] <= fidelity_share))
+        rep["coverage"] = coverage(v, f, points, fidelity_ratio)
+        rep["coverage"]["ratio"] = fidelity_ratio
+        if coverage_share is not None:
+            checks.append(("coverage", rep["coverage"]["far_share"] <= coverage_share))
     for name, ok in checks:
         if not ok:
             rep["failed"].append(name)
@@ -246,6 +280,8 @@ _MESSAGES = {
     "fidelity": "{fidelity[far_share]:.1%} of the vertices lie more than {fidelity[ratio]:g} point "
                 "spacings ({fidelity[spacing]:.3g} mm) from every input point: the surface is "
                 "not where the points are",
+    "coverage": "{coverage[far_share]:.1%} of the input points lie more than {coverage[ratio]:g} point "
+                "spacings ({coverage[spacing]:.3g} mm) from the mesh: the surface misses part of the cloud",
 }
 
 

@@ -191,6 +191,8 @@ class CheckConfig:
     max_faces_self_intersection: int = 400_000  # ours: skip the pair test above this
     fidelity_ratio: float = 6.0                 # ours: a vertex this many point spacings away is "far"
     fidelity_share: float = 0.01                # ours: fail when more vertices than this are far
+    coverage_share: float | None = 0.05         # ours: fail when more input points than this are far from
+                                                # the mesh (None: report only)
     raise_on_failure: bool = True               # False: record failures in the report only
 
 
