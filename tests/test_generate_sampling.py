@@ -403,7 +403,7 @@ def test_property_the_length_box_never_loosens_the_clamp_and_bounds_only_given_l
     """For any batch of requests (length given or not), margin and clip_x0: each bound is
     min(clip, m L / 2 / scale) where L is given and clip (inf) elsewhere, positive, and clamping
     with it keeps every coordinate inside it and leaves coordinates already inside unchanged."""
-    from paramcad.generate.schedulers._common import clamp_x0
+    from paramcad.generate.schedulers import clamp_x0
 
     raw = np.full((len(lengths), 6), np.nan)
     raw[:, 0] = [np.nan if v is None else v for v in lengths]

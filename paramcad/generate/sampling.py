@@ -63,8 +63,7 @@ import torch
 
 from paramcad.errors import ParamCadError
 from paramcad.generate.conditioning import Condition, denormalise_params
-from paramcad.generate.schedulers import DDIMScheduler
-from paramcad.generate.schedulers._common import clamp_x0
+from paramcad.generate.schedulers import DDIMScheduler, clamp_x0
 from paramcad.spec.params import normalisation_vector
 
 __all__ = [

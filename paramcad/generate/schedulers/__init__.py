@@ -1,11 +1,11 @@
 """Noise schedulers, one algorithm a file: DDPM (training, ancestral sampling) and DDIM."""
 
-from paramcad.generate.schedulers._common import BETA_SCHEDULES, SchedulerError
+from paramcad.generate.schedulers._common import BETA_SCHEDULES, SchedulerError, clamp_x0
 from paramcad.generate.schedulers.ddim import TIMESTEP_SPACINGS, DDIMScheduler
 from paramcad.generate.schedulers.ddpm import DDPMScheduler
 
 __all__ = ["BETA_SCHEDULES", "TIMESTEP_SPACINGS", "SchedulerError", "DDPMScheduler", "DDIMScheduler",
-           "scheduler_from_dict"]
+           "clamp_x0", "scheduler_from_dict"]
 
 _CLASSES = {"DDPMScheduler": DDPMScheduler, "DDIMScheduler": DDIMScheduler}
 
