@@ -49,8 +49,8 @@ LENGTH_BOX_MARGIN = 1.05
 """Where the request gives the length L, x0_hat is clamped at every step to the cube
 [-1.05 L / 2, 1.05 L / 2]^3 mm about the bounding-box centre (ours; ``sampling.x0_bound``):
 the training frame centres each part's box with its length along an axis, and 1.05 holds
-99 % of the training parts whole (the 99th percentile of max |coordinate| / (L / 2) is
-1.058; the largest 1.12). The shipped model's clouds are otherwise too large and diffuse
+831 of the 840 training parts whole (98.9 %; max |coordinate| / (L / 2): 99th percentile
+1.058, largest 1.12). The shipped model's clouds are otherwise too large and diffuse
 (g length above c on 21 of 24 test parts, by about 100 mm on the three smallest); on 12
 validation parts at 200 DDIM steps the box lowered the Chamfer distance to the part
 23.2 -> 15.9 mm and |g - c| length 105 -> 10 mm, volume 207 -> 162 cm^3 (docs/generate.md,

@@ -41,8 +41,8 @@ Length box (``length_box``, ours; on in ``generate``): where the request gives t
 length L, x0_hat is clamped at every step to the cube [-m L / 2, m L / 2]^3 (mm), m the
 margin, and eps re-derived from it, the same operation as ``clip_x0`` with a bound per
 sample. The training frame centres every part's bounding box at the origin with its
-length along an axis, so a part of length L lies in that cube (m = 1.05 holds 99 % of
-the training parts whole; the rest stick out by at most 12 %): the clamp projects the
+length along an axis, so a part of length L lies in that cube (m = 1.05 holds 831 of
+the 840 training parts whole; the rest stick out by at most 12 %): the clamp projects the
 estimate onto shapes of the requested size, a hard form of the constraint Formula 10
 steers towards (projected sampling, Christopher et al. 2024). docs/generate.md has the
 measured effect.
