@@ -1,6 +1,10 @@
 """The sampler variants of ``paramcad benchmark generate-compare``: keys and order (pure functions)."""
 
-from paramcad.benchmarks.generate import _variant_suffix, _variants
+import argparse
+
+import pytest
+
+from paramcad.benchmarks.generate import _box_arg, _variant_suffix, _variants
 
 
 def test_plain_variant_has_no_suffix_and_each_change_its_own():
@@ -27,3 +31,10 @@ def test_variants_put_w_1_first_for_each_sampler_so_the_null_rows_can_copy_it():
 
 def test_variants_without_w_1_run_only_the_given_scales():
     assert [w for _, _, w, _ in _variants((0.0,), ("default",), (2.0,))] == [2.0]
+
+
+def test_length_box_argument_values():
+    assert _box_arg("default") == "default" and _box_arg("off") is None and _box_arg("1.05") == 1.05
+    for bad in ("-1", "0", "nan", "wide"):
+        with pytest.raises(argparse.ArgumentTypeError, match="positive margin"):
+            _box_arg(bad)

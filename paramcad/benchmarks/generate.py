@@ -566,8 +566,16 @@ def _tmax_arg(v: str) -> int | None | str:
 
 
 def _box_arg(v: str) -> float | None | str:
-    """``--length-box`` value: "default", "off" (None: no box) or a margin."""
-    return v if v == "default" else None if v == "off" else float(v)
+    """``--length-box`` value: "default", "off" (None: no box) or a positive margin."""
+    if v in ("default", "off"):
+        return v if v == "default" else None
+    try:
+        m = float(v)
+    except ValueError:
+        m = float("nan")
+    if not m > 0:
+        raise argparse.ArgumentTypeError(f"expected 'default', 'off' or a positive margin, got {v!r}")
+    return m
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -578,7 +586,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                             seed=args.seed, ddim_etas=tuple(args.ddim_eta),
                             condition_t_max=tuple(_tmax_arg(v) for v in args.condition_t_max),
                             guidance_scales=tuple(args.guidance),
-                            length_boxes=tuple(_box_arg(v) for v in args.length_box))
+                            length_boxes=tuple(args.length_box))
     md = compare_markdown(res)
     if args.out:
         out = Path(args.out)
@@ -674,7 +682,7 @@ def register(bsub: argparse._SubParsersAction) -> None:
                         "'all' (every step, the paper) or a timestep")
     c.add_argument("--guidance", type=float, nargs="+", default=[1.0], metavar="W",
                    help="classifier-free guidance scales to sample with (1: plain conditional, generate's default)")
-    c.add_argument("--length-box", nargs="+", default=["default"], metavar="M",
+    c.add_argument("--length-box", nargs="+", type=_box_arg, default=["default"], metavar="M",
                    help="length-box margins to sample with: 'default' (generate's LENGTH_BOX_MARGIN), "
                         "'off' (no box, the paper) or a margin")
     c.add_argument("--out", help="folder for compare.json and compare.md")
