@@ -94,6 +94,11 @@ def test_cli_generate_writes_clouds_previews_and_json(tmp_path):
         assert np.load(out / f"generated_{i:03d}.npz")["points"].shape == (2048, 3)
         assert (out / f"generated_{i:03d}.png").stat().st_size > 1000
         assert set(summary["samples"][i]["measured"]) == set(paramcad.PARAMETER_NAMES)
+    assert summary["sampler"]["steps"] == 5 and summary["sampler"]["correction"] is False
+    assert summary["sampler"]["length_box"] == 1.05 and summary["sampler"]["condition_t_max"] == 600
+    assert main(["generate", "--length", "180", "--length-box", "0", "--steps", "2", "--no-correction",
+                 "--no-png", "--format", "npz", "-o", str(out)]) == 0
+    assert json.loads((out / "generated.json").read_text())["sampler"]["length_box"] is None
     assert main(["generate", "--length", "9999", "-o", str(out)]) == 2  # out of bounds: a clear error, exit 2
 
 

@@ -14,7 +14,7 @@ origin, the family's axes (the dataset's z up).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Mapping
@@ -68,6 +68,8 @@ class Generation:
     l_cons : (n,) Formula 8 on the base clouds (given parameters), or None.
     seconds : wall time of the call.
     checkpoint : the model's folder.
+    sampler : the sampling settings of the call (steps, seed, guidance, Formula 10,
+        DDIM eta, clamp, condition interval, length box), enough to repeat it.
     """
 
     points: np.ndarray
@@ -77,6 +79,7 @@ class Generation:
     l_cons: np.ndarray | None
     seconds: float
     checkpoint: str
+    sampler: dict[str, Any] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -108,6 +111,7 @@ class Generation:
             "samples": samples,
             "seconds": self.seconds,
             "checkpoint": self.checkpoint,
+            "sampler": dict(self.sampler),
             "frame": "mm; bounding-box centre at the origin, family axes (z up)",
         }
 
@@ -217,4 +221,8 @@ def generate(
         l_cons=None if out.l_cons is None else out.l_cons.detach().numpy(),
         seconds=time.time() - t0,
         checkpoint=str(ck.path),
+        sampler={"steps": steps, "seed": seed, "guidance_scale": guidance_scale, "correction": correction,
+                 "eta_correction": eta_correction, "correction_steps": correction_steps,
+                 "correction_max_step": correction_max_step, "ddim_eta": ddim_eta, "clip_x0": clip_x0,
+                 "condition_t_max": condition_t_max, "length_box": length_box},
     )
