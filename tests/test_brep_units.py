@@ -893,3 +893,38 @@ def test_a_face_over_the_tolerance_too_small_to_split_is_merged_into_a_neighbour
     assert len(host) == 1 and (after.labels == host[0]).sum() > len(state["faces"])  # merged whole, into another
     assert after.n_patches == state["n"] - 1
     assert r.report.valid
+
+
+def test_a_small_patch_over_the_tolerance_keeps_the_best_of_its_other_projection_directions(monkeypatch):
+    """_reframe_small fits the patch along the first REFRAME_TRIES candidate directions and keeps
+    the smallest bound, the mean-normal fit included (stubbed fits: bound by direction)."""
+    import paramcad.brep.fit as F
+    from paramcad.brep.geometry import FaceGeometry
+
+    dirs = [np.array(d, dtype=float) / np.linalg.norm(d) for d in
+            ([1, 0, 1], [0, 1, 1], [1, 1, 1], [0, 0.2, 1])]
+    dirs += [np.array([0.1 * k, 0, 1.0]) / np.hypot(0.1 * k, 1.0) for k in range(1, 8)]
+    bound_of = {tuple(np.round(d, 6)): b for d, b in zip(dirs, [0.3, 0.08, 0.1, 0.07] + [0.09] * 4 + [0.01] * 3)}
+    tried: list = []
+
+    def fake_fit(topo, faces, boundary, config, frame=None, lawson=3):
+        tried.append(frame.normal)
+        return dataclasses.replace(frame, bound=bound_of[tuple(np.round(frame.normal, 6))])
+
+    monkeypatch.setattr(F, "_bspline_face", fake_fit)
+    monkeypatch.setattr(F, "_frame_candidates", lambda loop, normals, areas, mean: list(dirs))
+    monkeypatch.setattr(F, "_loop_points", lambda topo, seg, p: np.zeros((3, 3)))
+
+    class Topo:
+        normals = np.tile([0.0, 0.0, 1.0], (6, 1))
+        areas = np.ones(6)
+
+    z = np.array([0.0, 0.0, 1.0])
+    fitted = FaceGeometry("bspline", np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), z, -1, bound=0.2)
+    best = F._reframe_small(Topo(), None, 0, np.arange(6), np.zeros((4, 3)), BRepConfig(), fitted)
+    assert len(tried) == F.REFRAME_TRIES == 8  # only the first 8 candidates, not the last three 0.01s
+    assert best.bound == 0.07 and np.allclose(best.normal, dirs[3])
+    worse = [d for d in dirs[:2]]
+    monkeypatch.setattr(F, "_frame_candidates", lambda loop, normals, areas, mean: worse)
+    fitted = dataclasses.replace(fitted, bound=0.05)
+    assert F._reframe_small(Topo(), None, 0, np.arange(6), np.zeros((4, 3)), BRepConfig(), fitted) is fitted

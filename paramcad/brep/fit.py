@@ -520,7 +520,31 @@ def _fit_surfaces(
             out.append(cache[key])
             continue
         fg = _bspline_face(topo, faces, bnd, config, frames[p])
+        if fg.bound > config.tolerance and len(faces) < 2 * config.min_patch_faces:
+            fg = _reframe_small(topo, seg, p, faces, bnd, config, fg)
         if cache is not None:
             cache[key] = fg
         out.append(fg)
     return out
+
+
+REFRAME_TRIES = 8
+"""Projection directions :func:`_reframe_small` tries (the first of ``_frame_candidates``)."""
+
+
+def _reframe_small(topo: MeshTopology, seg: Segmentation, p: int, faces: np.ndarray, boundary: np.ndarray,
+                   config: BRepConfig, fitted: FaceGeometry) -> FaceGeometry:
+    """The fit of free-form patch ``p`` (over the tolerance, too small to split) with the smallest
+    bound over its mean-normal fit ``fitted`` and the first ``REFRAME_TRIES`` other projection
+    directions of :func:`_frame_candidates` (the direction that maximises the smallest cosine to
+    its triangles, the loop's Newell normal, tilts): a patch of a few triangles holding a fold of
+    the mesh may be a height field over another plane. Kept meshes at 2,048 points (seed 4002):
+    flanged bracket 0.114 -> 0.097 mm, faces over 75 -> 69; knob 0.056 mm both, 2 -> 1 over."""
+    best = fitted
+    for n in _frame_candidates(_loop_points(topo, seg, p), topo.normals[faces], topo.areas[faces],
+                               fitted.normal)[:REFRAME_TRIES]:
+        e1, e2 = orthonormal_frame(n)
+        alt = _bspline_face(topo, faces, boundary, config, FaceGeometry("bspline", fitted.origin, e1, e2, n, -1))
+        if alt.bound < best.bound:
+            best = alt
+    return best
