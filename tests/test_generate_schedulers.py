@@ -299,17 +299,26 @@ def test_ddim_inversion_round_trip_analytic(fixed_point_iters, max_err, rms_err)
     assert float(err.max()) < max_err and float(err.pow(2).mean().sqrt()) < rms_err
 
 
-def test_ddim_clip_x0_bounds_the_estimate_and_is_a_no_op_when_loose():
+def _step_inputs(seed, batch, n, step_index):
+    """A 10-step DDIM scheduler, random x_t (std 3) and eps of shape (batch, n, 3), and its t."""
     import torch
 
-    from paramcad.generate import DDIMScheduler, SchedulerError
+    from paramcad.generate import DDIMScheduler
 
     s = DDIMScheduler()
     s.set_timesteps(10)
-    g = torch.Generator().manual_seed(0)
-    x = torch.randn(2, 50, 3, generator=g) * 3
-    eps = torch.randn(2, 50, 3, generator=g)
-    t = int(s.timesteps[0])
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(batch, n, 3, generator=g) * 3
+    eps = torch.randn(batch, n, 3, generator=g)
+    return s, x, eps, int(s.timesteps[step_index])
+
+
+def test_ddim_clip_x0_bounds_the_estimate_and_is_a_no_op_when_loose():
+    import torch
+
+    from paramcad.generate import SchedulerError
+
+    s, x, eps, t = _step_inputs(0, 2, 50, 0)
     free = s.step(eps, t, x)
     torch.testing.assert_close(s.step(eps, t, x, clip_x0=1e9), free)
     clipped = s.step(eps, t, x, clip_x0=0.5)
@@ -326,14 +335,9 @@ def test_ddim_clip_x0_bounds_the_estimate_and_is_a_no_op_when_loose():
 def test_ddim_clip_x0_per_sample_bounds_match_the_scalar_clip_of_each_sample():
     import torch
 
-    from paramcad.generate import DDIMScheduler, SchedulerError
+    from paramcad.generate import SchedulerError
 
-    s = DDIMScheduler()
-    s.set_timesteps(10)
-    g = torch.Generator().manual_seed(1)
-    x = torch.randn(3, 40, 3, generator=g) * 3
-    eps = torch.randn(3, 40, 3, generator=g)
-    t = int(s.timesteps[2])
+    s, x, eps, t = _step_inputs(1, 3, 40, 2)
     bounds = torch.tensor([0.5, 2.0, float("inf")]).view(-1, 1, 1)
     out = s.step(eps, t, x, clip_x0=bounds)
     torch.testing.assert_close(out[0], s.step(eps[:1], t, x[:1], clip_x0=0.5)[0])
