@@ -41,6 +41,8 @@ without raising. Checks, in order:
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from paramcad.errors import GeometryError
@@ -153,6 +155,11 @@ def self_intersecting_pairs(
     return np.unique(np.sort(np.concatenate(hits), axis=1), axis=0)
 
 
+def _spacing(tree: Any, points: np.ndarray) -> float:
+    """Median nearest-neighbour distance of ``points`` (mm), ``tree`` their cKDTree."""
+    return float(np.median(tree.query(points, k=2)[0][:, 1]))
+
+
 def fidelity(vertices: np.ndarray, points: np.ndarray, ratio: float = 6.0) -> dict:
     """Distance of mesh vertices to the nearest input point, in point spacings.
 
@@ -165,7 +172,7 @@ def fidelity(vertices: np.ndarray, points: np.ndarray, ratio: float = 6.0) -> di
 
     pts = np.asarray(points, dtype=np.float64)
     tree = cKDTree(pts)
-    spacing = float(np.median(tree.query(pts, k=2)[0][:, 1]))
+    spacing = _spacing(tree, pts)
     d = tree.query(np.asarray(vertices, dtype=np.float64))[0] / max(spacing, 1e-300)
     return {"spacing": spacing, "max_ratio": float(d.max()), "far_share": float((d > ratio).mean())}
 
@@ -183,7 +190,7 @@ def coverage(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, ratio:
     from paramcad.metrics import point_to_surface
 
     pts = np.asarray(points, dtype=np.float64)
-    spacing = float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
+    spacing = _spacing(cKDTree(pts), pts)
     d = point_to_surface(pts, np.asarray(vertices, dtype=np.float64), np.asarray(faces)) / max(spacing, 1e-300)
     return {"spacing": spacing, "max_ratio": float(d.max()), "far_share": float((d > ratio).mean())}
 
