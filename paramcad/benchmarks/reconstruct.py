@@ -231,7 +231,8 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
                n_patches=r.n_patches, patches_over=r.patches_over_tolerance, n_planes=r.n_planes,
                n_cylinders=r.n_cylinders, n_bspline=r.n_bspline,
                volume_error=float(r.volume_error), area_error=float(r.area_error), rounds=r.rounds,
-               step_healed=bool(r.step_healed),
+               step_healed=bool(r.step_healed), n_facets=int(r.n_facets),
+               facet_area_share=float(r.facet_area_share),
                brep_stages={k: float(getattr(r.seconds, k)) for k in ("segment", "fit", "assemble", "check")})
     t = time.perf_counter()
     step = Path(out_dir) / "step" / f"{family}-{seed:04d}-{n_points}.step"
@@ -399,6 +400,8 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "step_healed": sum(bool(r.get("step_healed")) for r in recs),
             "patches_median": _median(r["n_patches"] for r in done),
             "patches_max": max((r["n_patches"] for r in done), default=float("nan")),
+            "facets_median": _median(r.get("n_facets") for r in done),
+            "facet_area_max": max((r.get("facet_area_share", 0.0) for r in done), default=float("nan")),
             "hausdorff_median": _median(r.get("hausdorff") for r in done),
             "to_truth_mean": _median(r["to_truth"]["mean"] for r in done if "to_truth" in r),
             "to_truth_max": _median(r["to_truth"]["max"] for r in done if "to_truth" in r),
@@ -426,17 +429,18 @@ def markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     """The results table (Markdown)."""
     head = ("| family | points | parts | watertight | valid closed solid | Hausdorff ≤ 0.05 | gmsh import | "
             "STEP read back valid | "
-            "patches median / max | Hausdorff median mm | B-Rep→truth mean / max mm (median) | "
+            "patches median / max | facets median / area max | Hausdorff median mm | B-Rep→truth mean / max mm (median) | "
             "Chamfer floor mm | normal signs right (median) | genus: Poisson / mesh / true (median) | mesh faces (median) | "
             "mesh→truth / truth→mesh mean mm (median) | s mesh / B-Rep / total (median) | failed at |")
-    lines = [head, "|" + "---|" * 18]
+    lines = [head, "|" + "---|" * 19]
     for r in rows:
         pct = lambda k: _f(100 * r[k], ".0f") + "%"  # noqa: E731
         lines.append(
             f"| {r['family']} | {r['points']} | {r['parts']} | {pct('watertight')} | {pct('valid_solid')}"
             f"{f' ({healed} healed)' if (healed := r.get('step_healed')) else ''} | "
             f"{pct('hausdorff_ok')} | {pct('gmsh_ok')} | {pct('step_valid')} | {_f(r['patches_median'], '.0f')} / "
-            f"{_f(r['patches_max'], '.0f')} | {_f(r['hausdorff_median'], '.3f')} | "
+            f"{_f(r['patches_max'], '.0f')} | {_f(r.get('facets_median'), '.0f')} / "
+            f"{_f(100 * r.get('facet_area_max', float('nan')), '.2f')}% | {_f(r['hausdorff_median'], '.3f')} | "
             f"{_f(r['to_truth_mean'], '.3f')} / {_f(r['to_truth_max'], '.3f')} | {_f(r['floor_chamfer'], '.2f')} | "
             f"{_f(r['normals_ok'], '.3f')} | {_f(r.get('genus_poisson_median'), '.1f')} / {_f(r['genus_median'], '.1f')} / "
             f"{_f(r.get('true_genus_median'), '.1f')} | {_f(r['mesh_faces'], '.0f')} | "

@@ -56,7 +56,7 @@ from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_are
 from paramcad.brep.folds import folded_patches
 from paramcad.brep.roundtrip import RoundTrip, healed_solid, patches_at, step_round_trip
 from paramcad.brep.cells import scale_normals
-from paramcad.brep.refine import refine_segmentation
+from paramcad.brep.refine import facet_mask, facet_patches, refine_segmentation
 from paramcad.brep.segment import Segmentation, segment
 from paramcad.errors import GeometryError
 
@@ -152,6 +152,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     repaired = np.zeros(len(f), dtype=bool)  # faces of the patches an earlier round found invalid
     round_trip: tuple[BuiltSolid, RoundTrip] | None = None  # the last solid sent through STEP, and what came back
     scaled: list[np.ndarray] = []  # the scale-averaged face normals, once (for every refinement)
+    faceted = np.zeros(len(f), dtype=bool)  # mesh faces the facet fallback made plane faces of their own
+    facet_rounds = 0
 
     def too_small(patches: np.ndarray) -> np.ndarray:
         """Those of ``patches`` too small to split in two (refine_segmentation skips them): merged
@@ -278,6 +280,26 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             for b in edges:
                 levels[b] = levels.get(b, 0) + 1
             continue
+        # the last split: faces of the best solid still over the tolerance (and small enough)
+        # become their triangles, each an exact plane face; their borders are the mesh edges
+        if facet_rounds < config.facet_rounds:
+            bseg = best[1]
+            per_best = np.maximum(best[4][1], best[5][1])
+            n_f = np.bincount(bseg.labels, minlength=bseg.n_patches)
+            cand = np.flatnonzero((per_best > tol) & (n_f <= config.facet_max_faces) & ~facet_mask(bseg, faceted))
+            cand = cand[np.argsort(-per_best[cand], kind="stable")]  # the furthest over first
+            area = np.bincount(bseg.labels, weights=topo.areas, minlength=bseg.n_patches)
+            room = config.facet_max_share * topo.areas.sum() - topo.areas[faceted].sum()
+            cand = np.sort(cand[np.cumsum(area[cand]) <= room])
+            if len(cand):
+                facet_rounds += 1
+                faceted |= np.isin(bseg.labels, cand)
+                seg = facet_patches(topo, bseg, cand)
+                facets = facet_mask(seg, faceted)
+                levels = {b: 2 for b, bd in enumerate(seg.borders) if facets[bd.left] or facets[bd.right]}
+                log.info("round %d: %d faces over %.3g mm (%d triangles) made plane faces, one a triangle",
+                         rounds, len(cand), tol, int(n_f[cand].sum()))
+                continue
         # the best solid through a STEP file and OCCT's reader: the faces that break there are
         # repaired like invalid ones (the best solid stays, ranked below every one that survives)
         if config.step_check and best[0][1] and (round_trip is None or round_trip[0] is not best[3]):
@@ -323,6 +345,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     vol_m, area_m = mesh_volume_area(topo.vertices, topo.faces)
     sec["check"] += time.perf_counter() - t
     kinds = tuple(seg.kind(p) for p in range(seg.n_patches))
+    facets = facet_mask(seg, faceted)
     per = np.maximum(m2b[1], b2m[1])
     edges_over = int((per_edge > tol).sum())
     report = BRepReport(
@@ -353,6 +376,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         step_valid=step_valid,
         step_uncertainty=None if rt_best is None else rt_best.uncertainty,
         step_healed=healed is not None,
+        n_facets=int(facets.sum()),
+        facet_area_share=float(topo.areas[facets[seg.labels]].sum() / topo.areas.sum()),
         tolerance=tol,
         size_tolerance=config.size_tolerance,
         seconds=StageSeconds(

@@ -100,7 +100,9 @@ class BRepReport:
     ``step_uncertainty``: the file's length uncertainty (mm) at which it did (None: OCCT's
     own choice, or not valid); ``step_healed``: the fitted solid was invalid in memory and
     the solid returned (and measured here) is the valid one OCCT's reader healed from the file.
-    ``met`` is True when the solid is
+    ``n_facets``: plane faces that are one mesh triangle each (the facet fallback,
+    ``BRepConfig.facet_rounds``; counted among the planes), ``facet_area_share`` their share
+    of the mesh area. ``met`` is True when the solid is
     valid and closed (and not found invalid read back from STEP), both relative errors are within
     ``size_tolerance`` and the Hausdorff distance is within ``tolerance``.
     """
@@ -136,6 +138,8 @@ class BRepReport:
     histogram_edges: tuple[float, ...] = field(default=HISTOGRAM_EDGES)
     step_uncertainty: float | None = None
     step_healed: bool = False
+    n_facets: int = 0
+    facet_area_share: float = 0.0
 
     @property
     def n_analytic(self) -> int:
@@ -158,7 +162,8 @@ class BRepReport:
         s = self.seconds
         return (
             f"{self.n_patches} patches ({self.n_planes} planes, {self.n_cylinders} cylinders, "
-            f"{self.n_bspline} B-splines), {self.n_edges} edges; valid={self.valid} closed={self.closed} "
+            f"{self.n_bspline} B-splines; {self.n_facets} single-triangle facets, {100 * self.facet_area_share:.2f}% of the area), "
+            f"{self.n_edges} edges; valid={self.valid} closed={self.closed} "
             f"free edges={self.n_free_edges}; volume {100 * self.volume_error:+.3f}%, area "
             f"{100 * self.area_error:+.3f}%; mesh->B-Rep max {self.mesh_to_brep.max:.4f} mean "
             f"{self.mesh_to_brep.mean:.4f} mm, B-Rep->mesh max {self.brep_to_mesh.max:.4f} mean "

@@ -85,6 +85,15 @@ class BRepConfig:
         the B-Rep -> mesh distance.
     step_check : send the best solid through a STEP file and OCCT's reader
         (:mod:`paramcad.brep.roundtrip`); faces that break there take a repair round.
+    facet_rounds : where splits no longer help, faces still over the tolerance with at most
+        ``facet_max_faces`` triangles are split to the end: every triangle becomes its own
+        plane face (exact on the mesh; ``refine.facet_patches``), at most this many times
+        (0: never). Counted in the report (``n_facets``, ``facet_area_share``).
+    facet_max_faces : largest patch (triangles) the facet fallback takes.
+    facet_max_share : the facets cover at most this share of the mesh area (the faces
+        furthest over the tolerance first): a fallback for the few faces that no split
+        fits, not a way to return the mesh as the B-Rep (an icosphere of 320 triangles,
+        unlimited: 320 facets, Hausdorff 0).
     seed : RANSAC seed (the result is deterministic for a given seed).
     """
 
@@ -122,12 +131,15 @@ class BRepConfig:
     repair_rounds: int = 6
     check_samples: int = 40_000
     step_check: bool = True
+    facet_rounds: int = 2
+    facet_max_faces: int = 64
+    facet_max_share: float = 0.02
     seed: int = 0
 
     def __post_init__(self) -> None:
         pos = ("tolerance", "size_tolerance", "patch_margin", "extra_patches", "normal_scale", "grow_angle_deg", "analytic_fraction", "max_patch_normal_deg",
                "surface_smoothing", "boundary_weight", "accept_fraction", "curve_pole_spacing",
-               "cylinder_min_span_deg", "max_cylinder_radius_ratio", "primitive_angle_deg")
+               "cylinder_min_span_deg", "max_cylinder_radius_ratio", "primitive_angle_deg", "facet_max_share")
         for name in pos:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value == value and 0 <= value < float("inf")):
@@ -149,7 +161,7 @@ class BRepConfig:
         if not (0 < self.primitive_angle_deg < 90 and 0 < self.max_patch_normal_deg < 90):
             raise ValueError("BRepConfig: angles must lie in (0, 90) degrees")
         for name in ("max_rounds", "lloyd_iterations", "min_patch_faces", "check_samples", "spread_rounds",
-                     "peel_round", "repair_rounds"):
+                     "peel_round", "repair_rounds", "facet_rounds", "facet_max_faces"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"BRepConfig.{name} must be >= 0")
 

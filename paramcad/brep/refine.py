@@ -1,6 +1,7 @@
 """Refinement of a segmentation after a fit: split the patches over the tolerance,
 demote analytic patches to free-form, merge invalid faces too small to split into a
-neighbour, cut folded patches (:func:`refine_segmentation`).
+neighbour, cut folded patches (:func:`refine_segmentation`); split patches to their
+triangles, each an exact plane face (:func:`facet_patches`, the last resort).
 
 Only the requested patches and what they touch change; the rules are those of
 :mod:`paramcad.brep.validity`.
@@ -14,6 +15,7 @@ from paramcad.brep.cells import edge_weights, scale_normals
 from paramcad.brep.config import BRepConfig
 from paramcad.brep.mesh import MeshTopology
 from paramcad.brep.segment import Segmentation, extract_borders
+from paramcad.primitives import Plane
 from paramcad.brep.validity import (
     DiscRules,
     cut_folds,
@@ -25,7 +27,7 @@ from paramcad.brep.validity import (
     split_patches,
 )
 
-__all__ = ["refine_segmentation"]
+__all__ = ["refine_segmentation", "facet_patches", "facet_mask"]
 
 
 def refine_segmentation(
@@ -106,3 +108,42 @@ def refine_segmentation(
     labels, prim, locked = cut_folds(rules, labels, prim, locked, active)
     corners, borders, loops = extract_borders(topo, labels)
     return Segmentation(labels, prim, tuple(primitives), corners, borders, loops, locked)
+
+
+def facet_patches(topo: MeshTopology, seg: Segmentation, patches: np.ndarray | list[int]) -> Segmentation:
+    """Split ``patches`` to the end: each of their triangles becomes a patch of its own whose
+    primitive is the triangle's plane (so its face is exact on the mesh), locked against merges.
+
+    The last split of "split and refit" (issue 4): where a patch misses the tolerance and its
+    splits no longer lower the distance (the folds and ripples of a Poisson mesh from 2,048
+    points), its triangles are a fit with zero deviation. Every other patch keeps its faces;
+    the patches are renumbered (survivors in order, then the new facets in face order).
+    A single triangle is a disc, so the disc rules hold without another pass.
+    """
+    patches = np.unique(np.asarray(list(patches), dtype=np.int64))
+    if not len(patches):
+        return seg
+    faces = np.flatnonzero(np.isin(seg.labels, patches))
+    keep = np.setdiff1d(np.arange(seg.n_patches), patches)
+    new_id = np.full(seg.n_patches, -1, dtype=np.int64)
+    new_id[keep] = np.arange(len(keep))
+    labels = new_id[seg.labels]
+    labels[faces] = len(keep) + np.arange(len(faces))
+    tri = topo.vertices[topo.faces[faces]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)  # check_closed_mesh rejects degenerate triangles
+    offset = np.einsum("ij,ij->i", n, tri.mean(axis=1))
+    primitives = list(seg.primitives) + [Plane(n[i].copy(), float(offset[i])) for i in range(len(faces))]
+    prim = np.concatenate([seg.patch_primitive[keep], len(seg.primitives) + np.arange(len(faces))])
+    locked = np.zeros(len(labels), dtype=bool) if seg.locked is None else seg.locked.copy()
+    locked[faces] = True
+    corners, borders, loops = extract_borders(topo, labels)
+    return Segmentation(labels, prim.astype(seg.patch_primitive.dtype), tuple(primitives), corners, borders, loops, locked)
+
+
+def facet_mask(seg: Segmentation, faceted: np.ndarray) -> np.ndarray:
+    """(P,) bool: the patches of ``seg`` that are one triangle of the (F,) bool mask ``faceted``
+    (the faces :func:`facet_patches` made planes; a later repair may have merged some away)."""
+    n_f = np.bincount(seg.labels, minlength=seg.n_patches)
+    hit = np.bincount(seg.labels, weights=faceted.astype(np.float64), minlength=seg.n_patches)
+    return (n_f == 1) & (hit == 1)
