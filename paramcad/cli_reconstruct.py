@@ -118,7 +118,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     s = part.seconds
     status = "met" if rep.met else "MISSED"
     print(f"{name}: {len(points)} points -> mesh {len(part.mesh.faces)} faces -> "
-          f"{rep.n_patches} patches ({rep.n_planes} planes, {rep.n_cylinders} cylinders, {rep.n_bspline} B-splines); "
+          f"{rep.n_patches} patches ({rep.n_planes} planes, {rep.n_cylinders} cylinders, {rep.n_bspline} B-splines"
+          f"{f'; {rep.n_facets} of the planes single-triangle facets, {100 * rep.facet_area_share:.2f}% of the area' if rep.n_facets else ''}); "
           f"valid={rep.valid} closed={rep.closed}; Hausdorff {rep.hausdorff:.4f} mm (target {rep.tolerance:g}: "
           f"{status}); volume {100 * rep.volume_error:+.3f}%; seconds mesh {s['mesh']:.1f}, B-Rep {s['brep']:.1f}, "
           f"total {s['total']:.1f}")

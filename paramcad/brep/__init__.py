@@ -21,7 +21,9 @@ Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
                 mostly on faces an earlier repair touched),
                 and only while each round lowers the worst patch bound (or the
                 count of patches over it), and each check the Hausdorff
-                distance, by 5 %; the best solid goes through a STEP file and
+                distance, by 5 %; then faces still over it (small ones, at most
+                ``facet_max_share`` of the area) become their triangles, each an
+                exact plane (``refine.facet_patches``); the best solid goes through a STEP file and
                 OCCT's reader (``roundtrip``), and faces that break there take
                 a repair round too; the best solid of the rounds is returned
                 (valid first, then read back valid, then the smaller Hausdorff
