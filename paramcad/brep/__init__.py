@@ -297,6 +297,10 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                 facet_rounds += 1
                 faceted |= np.isin(bseg.labels, cand)
                 seg = facet_patches(topo, bseg, cand)
+                # no split for a fitted bound before the check: the patches whose bound is over
+                # had been checked within the tolerance (a device shell met here and then took
+                # 3 more split rounds, 5 minutes, to the same 0.050 mm)
+                worst_prev, n_over_prev = 0.0, 0
                 facets = facet_mask(seg, faceted)
                 levels = {b: 2 for b, bd in enumerate(seg.borders) if facets[bd.left] or facets[bd.right]}
                 log.info("round %d: %d faces over %.3g mm (%d triangles) made plane faces, one a triangle",
