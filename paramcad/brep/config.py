@@ -131,7 +131,7 @@ class BRepConfig:
     repair_rounds: int = 6
     check_samples: int = 40_000
     step_check: bool = True
-    facet_rounds: int = 2
+    facet_rounds: int = 4
     facet_max_faces: int = 64
     facet_max_share: float = 0.02
     seed: int = 0
