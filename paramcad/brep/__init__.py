@@ -156,6 +156,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     scaled: list[np.ndarray] = []  # the scale-averaged face normals, once (for every refinement)
     faceted = np.zeros(len(f), dtype=bool)  # mesh faces the facet fallback made plane faces of their own
     facet_rounds = 0
+    facet_base: Segmentation | None = None  # the segmentation the last facet step started from
 
     def too_small(patches: np.ndarray) -> np.ndarray:
         """Those of ``patches`` too small to split in two (refine_segmentation skips them): merged
@@ -284,8 +285,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             continue
         # the last split: faces of the best solid still over the tolerance (and small enough)
         # become their triangles, each an exact plane face; their borders are the mesh edges
-        if facet_rounds < config.facet_rounds:
-            bseg = best[1]
+        if facet_rounds < config.facet_rounds and best[1] is not facet_base:  # not again when the last did no better
+            bseg = facet_base = best[1]
             per_best = np.maximum(best[4][1], best[5][1])
             n_f = np.bincount(bseg.labels, minlength=bseg.n_patches)
             cand = np.flatnonzero((per_best > tol) & (n_f <= config.facet_max_faces) & ~facet_mask(bseg, faceted))
