@@ -15,7 +15,6 @@ from paramcad.brep.cells import edge_weights, scale_normals
 from paramcad.brep.config import BRepConfig
 from paramcad.brep.mesh import MeshTopology
 from paramcad.brep.segment import Segmentation, extract_borders
-from paramcad.primitives import Plane
 from paramcad.brep.validity import (
     DiscRules,
     cut_folds,
@@ -26,6 +25,7 @@ from paramcad.brep.validity import (
     smooth_borders,
     split_patches,
 )
+from paramcad.primitives import Plane
 
 __all__ = ["refine_segmentation", "facet_patches", "facet_mask"]
 
@@ -129,10 +129,8 @@ def facet_patches(topo: MeshTopology, seg: Segmentation, patches: np.ndarray | l
     new_id[keep] = np.arange(len(keep))
     labels = new_id[seg.labels]
     labels[faces] = len(keep) + np.arange(len(faces))
-    tri = topo.vertices[topo.faces[faces]]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n /= np.linalg.norm(n, axis=1, keepdims=True)  # check_closed_mesh rejects degenerate triangles
-    offset = np.einsum("ij,ij->i", n, tri.mean(axis=1))
+    n = topo.normals[faces]  # unit, outward (the mesh's right-hand normals)
+    offset = np.einsum("ij,ij->i", n, topo.centroids[faces])
     primitives = list(seg.primitives) + [Plane(n[i].copy(), float(offset[i])) for i in range(len(faces))]
     prim = np.concatenate([seg.patch_primitive[keep], len(seg.primitives) + np.arange(len(faces))])
     locked = np.zeros(len(labels), dtype=bool) if seg.locked is None else seg.locked.copy()
