@@ -8,7 +8,7 @@ import trimesh
 
 from paramcad.brep import BRepConfig, fit_brep
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology
-from paramcad.brep.refine import facet_mask, facet_patches
+from paramcad.brep.refine import facet_faces, facet_mask, facet_patches
 from paramcad.brep.segment import patch_is_disc, segment
 
 # a coarse icosphere: facets up to 0.44 mm from any smooth surface, so a fit with no
@@ -64,3 +64,54 @@ def test_the_fallback_takes_the_faces_over_the_tolerance_within_its_share():
     assert 0 < rep.facet_area_share <= 0.2 + 1e-9 and 0 < rep.n_facets < len(f)
     assert rep.valid and rep.closed and rep.n_free_edges == 0 and abs(rep.volume_error) < 0.01
     assert "single-triangle facets" in rep.summary()
+
+
+def test_facet_faces_takes_some_triangles_and_keeps_the_rest_discs():
+    v, f = _coarse_sphere()
+    topo = mesh_topology(v, f)
+    seg = segment(topo, BRepConfig(**NO_SPLITS))
+    n_f = np.bincount(seg.labels)
+    p = int(np.argmax(n_f))
+    faces = np.flatnonzero(seg.labels == p)
+    picked = faces[: max(2, len(faces) // 3)]
+    out = facet_faces(topo, seg, picked, BRepConfig(**NO_SPLITS))
+    for face in picked:  # each picked triangle: a locked exact plane of its own
+        q = int(out.labels[face])
+        assert (out.labels == q).sum() == 1 and out.kind(q) == "plane" and out.locked[face]
+        plane = out.primitives[int(out.patch_primitive[q])]
+        assert np.abs(plane.signed_distance(v[f[face]])).max() < 1e-9
+    rest = np.setdiff1d(faces, picked)
+    assert not np.isin(out.labels[rest], out.labels[picked]).any()  # the remainder is no facet
+    others = ~np.isin(seg.labels, [p])
+    old, new = seg.labels[others], out.labels[others]
+    assert all(len(np.unique(new[old == q])) == 1 for q in np.unique(old))
+    assert patch_is_disc(topo, out.labels).all()
+    assert facet_faces(topo, seg, []) is seg
+
+
+def _dented_sphere():
+    """A fine icosphere (r 30 mm, 5,120 triangles) with one vertex pushed in 0.4 mm: smooth but there."""
+    m = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
+    v = np.asarray(m.vertices, dtype=np.float64)
+    v[0] *= 1.0 - 0.4 / 30.0
+    return check_closed_mesh(v, np.asarray(m.faces, dtype=np.int64))
+
+
+def test_the_fallback_takes_only_the_triangles_over_of_a_large_face():
+    v, f = _dented_sphere()
+    # facet_max_faces 0: no face is taken whole, only its triangles over the tolerance
+    cfg = dict(NO_SPLITS, min_patches=40, max_patches=400, facet_max_faces=0)
+    plain = fit_brep(v, f, BRepConfig(**cfg, facet_rounds=0)).report
+    assert plain.hausdorff > 0.05 and not plain.met
+    part = fit_brep(v, f, BRepConfig(**cfg))
+    rep = part.report
+    assert rep.met and rep.hausdorff < plain.hausdorff
+    assert rep.valid and rep.closed and rep.n_free_edges == 0 and rep.step_valid
+    # the facets lie around the dent (where the smoothed surface left the mesh), within the share
+    seg = part.segmentation
+    n_f = np.bincount(seg.labels)
+    tri = np.flatnonzero(np.isin(seg.labels, np.flatnonzero(n_f == 1)))
+    assert len(tri) == rep.n_facets > 0 and rep.facet_area_share <= 0.02
+    assert np.linalg.norm(v[f[tri]].mean(axis=1) - v[0], axis=1).max() < 15.0
+    off = fit_brep(v, f, BRepConfig(**cfg, facet_partial=False)).report
+    assert off.n_facets == 0 and off.hausdorff == pytest.approx(plain.hausdorff)

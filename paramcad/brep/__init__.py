@@ -54,11 +54,11 @@ from paramcad.brep.check import (
 from paramcad.brep.config import DEFAULT_BREP_CONFIG, BRepConfig
 from paramcad.brep.assemble import BuiltSolid, build_solid
 from paramcad.brep.fit import Geometry, fit_geometry
-from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
+from paramcad.brep.mesh import MeshTopology, check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
 from paramcad.brep.folds import folded_patches
 from paramcad.brep.roundtrip import RoundTrip, healed_solid, patches_at, step_round_trip
 from paramcad.brep.cells import scale_normals
-from paramcad.brep.refine import facet_mask, facet_patches, refine_segmentation
+from paramcad.brep.refine import facet_faces, facet_mask, refine_segmentation
 from paramcad.brep.segment import Segmentation, segment
 from paramcad.errors import GeometryError
 
@@ -254,9 +254,12 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                  "valid" if not bad_faces else f"with {len(bad_faces)} invalid faces",
                  float(max(d_m2b.max(), d_b2m.max())), int((np.maximum(per_m2b, per_b2m) > tol).sum()), tol)
         # the best solid so far (valid first, then not found broken by a STEP round trip, then the
-        # smaller Hausdorff distance): a split round can make one new patch worse than all before
-        # (knob: 0.056 -> 0.144 mm)
-        key = (not bad_faces, True, -float(max(d_m2b.max(), d_b2m.max())))
+        # smaller Hausdorff distance, then fewer faces over the tolerance): a split round can make
+        # one new patch worse than all before (knob: 0.056 -> 0.144 mm); on a tie the solid with
+        # fewer faces left over gives the facet step less to do (flanged bracket, 2,048 points,
+        # seed 4001: a faceted solid with 1 face over lost to an earlier one with 3, both 0.067 mm)
+        key = (not bad_faces, True, -float(max(d_m2b.max(), d_b2m.max())),
+               -int((np.maximum(per_m2b, per_b2m) > tol).sum()))
         if best is None or key > best[0]:
             best = (key, seg, geo, built, m2b, b2m, n_exact, per_edge)
         # faces over the tolerance whose own bound was fine: split / make free-form, unless
@@ -287,25 +290,20 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         # become their triangles, each an exact plane face; their borders are the mesh edges
         if facet_rounds < config.facet_rounds and best[1] is not facet_base:  # not again when the last did no better
             bseg = facet_base = best[1]
-            per_best = np.maximum(best[4][1], best[5][1])
-            n_f = np.bincount(bseg.labels, minlength=bseg.n_patches)
-            cand = np.flatnonzero((per_best > tol) & (n_f <= config.facet_max_faces) & ~facet_mask(bseg, faceted))
-            cand = cand[np.argsort(-per_best[cand], kind="stable")]  # the furthest over first
-            area = np.bincount(bseg.labels, weights=topo.areas, minlength=bseg.n_patches)
-            room = config.facet_max_share * topo.areas.sum() - topo.areas[faceted].sum()
-            cand = np.sort(cand[np.cumsum(area[cand]) <= room])
-            if len(cand):
+            take, n_whole, n_part = _facet_choice(topo, bseg, best[4][0], np.maximum(best[4][1], best[5][1]),
+                                                  faceted, config)
+            if len(take):
                 facet_rounds += 1
-                faceted |= np.isin(bseg.labels, cand)
-                seg = facet_patches(topo, bseg, cand)
+                faceted[take] = True
+                seg = facet_faces(topo, bseg, take, config, scaled[0] if scaled else None)
                 # no split for a fitted bound before the check: the patches whose bound is over
                 # had been checked within the tolerance (a device shell met here and then took
                 # 3 more split rounds, 5 minutes, to the same 0.050 mm)
                 worst_prev, n_over_prev = 0.0, 0
                 facets = facet_mask(seg, faceted)
                 levels = {b: 2 for b, bd in enumerate(seg.borders) if facets[bd.left] or facets[bd.right]}
-                log.info("round %d: %d faces over %.3g mm (%d triangles) made plane faces, one a triangle",
-                         rounds, len(cand), tol, int(n_f[cand].sum()))
+                log.info("round %d: %d triangles made plane faces, one a triangle: %d whole faces over %.3g mm "
+                         "and the triangles over it of %d larger ones", rounds, len(take), n_whole, tol, n_part)
                 continue
         # the best solid through a STEP file and OCCT's reader: the faces that break there are
         # repaired like invalid ones (the best solid stays, ranked below every one that survives)
@@ -317,7 +315,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             log.info("round %d: the best solid %s", rounds, "reads back valid from STEP" if rt.valid else
                      f"reads back from STEP with {len(rt.broken_centroids)} invalid faces at every uncertainty")
             if not rt.valid:
-                best = ((best[0][0], False, best[0][2]),) + best[1:]
+                best = ((best[0][0], False) + best[0][2:],) + best[1:]
                 if best[0][0] and len(rt.broken_centroids):
                     seg = best[1]
                     new = repaired_segmentation(patches_at(rt.broken_centroids, topo, seg.labels), "read-back invalid")
@@ -330,7 +328,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     assert best is not None
     rt_best = round_trip[1] if round_trip is not None and round_trip[0] is best[3] else None
     step_valid = None if rt_best is None else rt_best.valid
-    (valid_in_memory, _, _), seg, geo, built, m2b, b2m, n_exact, per_edge = best
+    (valid_in_memory, *_), seg, geo, built, m2b, b2m, n_exact, per_edge = best
     t = time.perf_counter()
     healed = None
     if not valid_in_memory and rt_best is not None and rt_best.solid is not None:
@@ -426,3 +424,46 @@ def _refine(
                                    limit=limit, cap=cap, lock=lock, dissolve=dissolve, normals=normals)
     except GeometryError:
         return seg
+
+
+def _facet_choice(
+    topo: MeshTopology, seg: Segmentation, d_m2b: np.ndarray, per_patch: np.ndarray, faceted: np.ndarray,
+    config: BRepConfig,
+) -> tuple[np.ndarray, int, int]:
+    """The triangles the facet step makes plane faces: of each patch over the tolerance (the
+    furthest over first; not the facets already made), all of them when it has at most
+    ``facet_max_faces``, else (``facet_partial``) those whose mesh -> B-Rep samples are over the
+    tolerance and the triangles of the patch that share a vertex with them; until the facets would
+    pass ``facet_max_share`` of the mesh area.
+
+    d_m2b : (7 F,) distances of :func:`mesh_to_brep` / :func:`mesh_to_faces` (patch order);
+    per_patch : (P,) largest distance either way, mm; faceted : (F,) bool, the facets so far.
+    Returns the triangles, and how many patches gave all and some of theirs.
+    """
+    tol = config.tolerance
+    faces_of = seg.patch_faces()
+    tri_d = np.zeros(len(seg.labels))
+    tri_d[np.concatenate(faces_of)] = d_m2b.reshape(-1, 7).max(axis=1)
+    over = np.flatnonzero((per_patch > tol) & ~facet_mask(seg, faceted))
+    room = config.facet_max_share * topo.areas.sum() - topo.areas[faceted].sum()
+    take: list[np.ndarray] = []
+    n_whole = n_part = 0
+    for p in over[np.argsort(-per_patch[over], kind="stable")]:
+        fp = faces_of[p]
+        if len(fp) <= config.facet_max_faces:
+            pick = fp
+        elif config.facet_partial:
+            hot = fp[tri_d[fp] > tol]
+            if not len(hot):  # over only from the B-Rep side (or an edge): no triangle to take
+                continue
+            pick = fp[np.isin(topo.faces[fp], topo.faces[hot]).any(axis=1)]
+        else:
+            continue
+        area = float(topo.areas[pick].sum())
+        if area > room:
+            break
+        room -= area
+        take.append(pick)
+        n_whole += int(len(pick) == len(fp))
+        n_part += int(len(pick) < len(fp))
+    return (np.unique(np.concatenate(take)) if take else np.zeros(0, dtype=np.int64)), n_whole, n_part

@@ -89,7 +89,10 @@ class BRepConfig:
         ``facet_max_faces`` triangles are split to the end: every triangle becomes its own
         plane face (exact on the mesh; ``refine.facet_patches``), at most this many times
         (0: never). Counted in the report (``n_facets``, ``facet_area_share``).
-    facet_max_faces : largest patch (triangles) the facet fallback takes.
+    facet_max_faces : largest patch (triangles) the facet fallback takes whole.
+    facet_partial : of a larger patch over the tolerance, the facet fallback takes the triangles
+        whose mesh -> B-Rep samples are over it and their vertex neighbours in the patch; what is
+        left of the patch is refitted (``refine.facet_faces``).
     facet_max_share : the facets cover at most this share of the mesh area (the faces
         furthest over the tolerance first): a fallback for the few faces that no split
         fits, not a way to return the mesh as the B-Rep (an icosphere of 320 triangles,
@@ -133,6 +136,7 @@ class BRepConfig:
     step_check: bool = True
     facet_rounds: int = 4
     facet_max_faces: int = 64
+    facet_partial: bool = True
     facet_max_share: float = 0.02
     seed: int = 0
 

@@ -1,7 +1,8 @@
 """Refinement of a segmentation after a fit: split the patches over the tolerance,
 demote analytic patches to free-form, merge invalid faces too small to split into a
 neighbour, cut folded patches (:func:`refine_segmentation`); split patches to their
-triangles, each an exact plane face (:func:`facet_patches`, the last resort).
+triangles, each an exact plane face (:func:`facet_patches`, the last resort), or only the
+triangles of a patch that keep it over the tolerance (:func:`facet_faces`).
 
 Only the requested patches and what they touch change; the rules are those of
 :mod:`paramcad.brep.validity`.
@@ -27,7 +28,7 @@ from paramcad.brep.validity import (
 )
 from paramcad.primitives import Plane
 
-__all__ = ["refine_segmentation", "facet_patches", "facet_mask"]
+__all__ = ["refine_segmentation", "facet_patches", "facet_faces", "facet_mask"]
 
 
 def refine_segmentation(
@@ -121,22 +122,56 @@ def facet_patches(topo: MeshTopology, seg: Segmentation, patches: np.ndarray | l
     A single triangle is a disc, so the disc rules hold without another pass.
     """
     patches = np.unique(np.asarray(list(patches), dtype=np.int64))
-    if not len(patches):
+    return facet_faces(topo, seg, np.flatnonzero(np.isin(seg.labels, patches)))
+
+
+def facet_faces(
+    topo: MeshTopology,
+    seg: Segmentation,
+    faces: np.ndarray | list[int],
+    config: BRepConfig | None = None,
+    normals: np.ndarray | None = None,
+) -> Segmentation:
+    """Make the mesh triangles ``faces`` (face indices) plane patches of one triangle each, as
+    :func:`facet_patches` does for whole patches, taking them out of the patches that hold them.
+
+    What is left of a patch that loses only some of its triangles (the part of a large face
+    away from the fold that keeps it over the tolerance) goes through the disc rules again:
+    split into its connected pieces, small pieces merged into a neighbour, pieces that are no
+    disc split (:func:`enforce_discs`, :func:`cut_folds`; ``config``, default ``BRepConfig()``;
+    ``normals`` as in :func:`refine_segmentation`). The facets are locked, so no rule moves them.
+    Patches are renumbered: survivors in order, then the facets in face order.
+    """
+    faces = np.unique(np.asarray(list(faces), dtype=np.int64))
+    if not len(faces):
         return seg
-    faces = np.flatnonzero(np.isin(seg.labels, patches))
-    keep = np.setdiff1d(np.arange(seg.n_patches), patches)
-    new_id = np.full(seg.n_patches, -1, dtype=np.int64)
+    n_old = seg.n_patches
+    labels = seg.labels.copy()
+    touched = np.unique(labels[faces])
+    labels[faces] = n_old + np.arange(len(faces))
+    keep = np.flatnonzero(np.bincount(labels, minlength=n_old + len(faces))[:n_old] > 0)
+    new_id = np.full(n_old + len(faces), -1, dtype=np.int64)
     new_id[keep] = np.arange(len(keep))
-    labels = new_id[seg.labels]
-    labels[faces] = len(keep) + np.arange(len(faces))
+    new_id[n_old:] = len(keep) + np.arange(len(faces))
+    labels = new_id[labels]
     n = topo.normals[faces]  # unit, outward (the mesh's right-hand normals)
     offset = np.einsum("ij,ij->i", n, topo.centroids[faces])
     primitives = list(seg.primitives) + [Plane(n[i].copy(), float(offset[i])) for i in range(len(faces))]
     prim = np.concatenate([seg.patch_primitive[keep], len(seg.primitives) + np.arange(len(faces))])
+    prim = prim.astype(seg.patch_primitive.dtype)
     locked = np.zeros(len(labels), dtype=bool) if seg.locked is None else seg.locked.copy()
     locked[faces] = True
+    partial = new_id[np.intersect1d(touched, keep)]
+    if len(partial):  # the remainders: the disc rules again, on their faces only
+        config = BRepConfig() if config is None else config
+        if normals is None:
+            normals = scale_normals(topo, config.normal_scale)
+        rules = DiscRules(topo, primitives, config, edge_weights(topo, config), normals)
+        active = np.isin(labels, partial)
+        labels, prim, locked = enforce_discs(rules, labels, prim, locked, active)
+        labels, prim, locked = cut_folds(rules, labels, prim, locked, active)
     corners, borders, loops = extract_borders(topo, labels)
-    return Segmentation(labels, prim.astype(seg.patch_primitive.dtype), tuple(primitives), corners, borders, loops, locked)
+    return Segmentation(labels, prim, tuple(primitives), corners, borders, loops, locked)
 
 
 def facet_mask(seg: Segmentation, faceted: np.ndarray) -> np.ndarray:
