@@ -68,6 +68,10 @@ def register(bsub: argparse._SubParsersAction) -> None:
     s.add_argument("--mesh-only", action="store_true", help="stop every case after the mesh stage")
     s.add_argument("--no-densify", action="store_true",
                    help="skip the tangent-disc densification of sparse clouds (to measure what it does)")
+    s.add_argument("--meshes", metavar="DIR",
+                   help="take each case's mesh from DIR/NAME.npz where there is one (the meshes/ folder of an "
+                        "earlier run) instead of running the mesh stage: the B-Rep stage compared on the same "
+                        "meshes (Poisson is not bit-repeatable)")
     s.add_argument("--report-only", action="store_true",
                    help="run no new case: summarise the cases already under --out (e.g. after stopping a run)")
     s.set_defaults(func=_cmd)
@@ -76,7 +80,7 @@ def register(bsub: argparse._SubParsersAction) -> None:
 def _cmd(args: argparse.Namespace) -> int:
     result = run_benchmark(args.out, args.per_family, args.points, args.families, args.timeout, args.given_normals,
                            run_new=not args.report_only, mesh_only=args.mesh_only, densify=not args.no_densify,
-                           first_part=args.first_part)
+                           first_part=args.first_part, meshes=args.meshes)
     print(result["markdown"])
     return 0
 
@@ -152,11 +156,14 @@ def _truth_distance(brep_solid: Any, gt_v: np.ndarray, gt_f: np.ndarray, seed: i
 
 
 def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_normals: bool = False,
-             partial: str | Path | None = None, mesh_only: bool = False, densify: bool = True) -> dict[str, Any]:
+             partial: str | Path | None = None, mesh_only: bool = False, densify: bool = True,
+             meshes: str | Path | None = None) -> dict[str, Any]:
     """One (part, size): reconstruct, fit, write STEP, check with gmsh, measure distances.
 
     partial : where to write the record so far after each stage (what a time limit keeps).
     mesh_only : return after the mesh stage's figures; densify : the mesh stage's densification on/off.
+    meshes : folder of kept meshes (``NAME.npz``); where this case's is there, it is loaded (and
+    checked closed) instead of running the mesh stage, and ``mesh_from`` names the file.
     """
     from paramcad.brep import fit_brep
     from paramcad.errors import GeometryError, PointCloudError
@@ -188,11 +195,16 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
         rec["normal_sign_ok"] = float(np.mean(np.einsum("ij,ij->i", est, nrm) > 0))
         rec["normal_orientation"] = info.get("method", "mst")
     t = time.perf_counter()
+    kept = None if meshes is None else Path(meshes) / f"{family}-{seed:04d}-{n_points}.npz"
+    rec["mesh_from"] = str(kept) if kept is not None and kept.exists() else None
     try:
-        from paramcad.reconstruct import DensifyConfig, ReconstructConfig
+        if rec["mesh_from"] is not None:
+            mesh = _kept_mesh(kept)
+        else:
+            from paramcad.reconstruct import DensifyConfig, ReconstructConfig
 
-        config = ReconstructConfig(densify=DensifyConfig(enabled=densify))
-        mesh = reconstruct_mesh(pts, config, normals=nrm if given_normals else None)
+            config = ReconstructConfig(densify=DensifyConfig(enabled=densify))
+            mesh = reconstruct_mesh(pts, config, normals=nrm if given_normals else None)
     except (GeometryError, PointCloudError) as exc:
         sec["mesh"] = time.perf_counter() - t
         rec.update(stage_failed="mesh", error=str(exc)[:300])
@@ -256,6 +268,25 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     return rec
 
 
+def _kept_mesh(path: Path) -> Any:
+    """A mesh an earlier run kept (``meshes/NAME.npz``), checked closed and manifold as the mesh
+    stage checks its own (:func:`paramcad.brep.mesh.check_closed_mesh` raises otherwise)."""
+    from types import SimpleNamespace
+
+    from paramcad.brep.mesh import check_closed_mesh
+    from paramcad.errors import PointCloudError
+
+    try:
+        with np.load(path) as data:
+            v, f = np.asarray(data["vertices"], dtype=np.float64), np.asarray(data["faces"], dtype=np.int64)
+    except (OSError, KeyError, ValueError) as exc:
+        raise PointCloudError(f"{path}: not a kept mesh (vertices, faces): {exc}") from exc
+    v, f = check_closed_mesh(v, f)
+    euler = len(v) - len(np.unique(np.sort(np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1),
+                                   axis=0)) + len(f)
+    return SimpleNamespace(vertices=v, faces=f, report={"checks": {"failed": [], "euler": int(euler)}})
+
+
 def _child(args: tuple, path: str) -> None:
     import os
 
@@ -269,7 +300,7 @@ def _child(args: tuple, path: str) -> None:
     logger.addHandler(handler)
     logger.setLevel(logging.INFO)
     try:
-        flags = dict(zip(("mesh_only", "densify"), args[5:]))
+        flags = dict(zip(("mesh_only", "densify", "meshes"), args[5:]))
         rec = run_case(*args[:5], partial=path + ".partial", **flags)
     except Exception as exc:  # recorded per case: the benchmark reports crashes, it does not hide them
         rec = {"family": args[0], "seed": args[1], "points": args[2],
@@ -318,7 +349,8 @@ def run_with_limit(target: Any, args: tuple, path: Path, timeout: float) -> dict
 def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = (2048, 25000),
                   families: Sequence[str] | None = None, timeout: float = 600.0,
                   given_normals: bool = False, progress: bool = True, run_new: bool = True,
-                  mesh_only: bool = False, densify: bool = True, first_part: int = 0) -> dict[str, Any]:
+                  mesh_only: bool = False, densify: bool = True, first_part: int = 0,
+                  meshes: str | Path | None = None) -> dict[str, Any]:
     """Run (or resume) the benchmark; write results.json, results.md and results.png under ``out``.
 
     first_part : run (and summarise) only parts ``first_part .. per_family - 1`` of each family.
@@ -326,6 +358,7 @@ def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = 
     run_new=False runs no case and summarises the per-case results already there.
     mesh_only : stop every case after the mesh stage (results-mesh.* and ``-mesh`` cases).
     densify=False : the mesh stage without densification (``-nodensify`` cases and results).
+    meshes : take the meshes from this folder where it has them (:func:`run_case`).
     """
     from tqdm import tqdm
 
@@ -351,8 +384,8 @@ def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = 
             continue
         if not run_new:
             continue
-        records.append(run_with_limit(_child, (fam, seed, n, str(out), given_normals, mesh_only, densify),
-                                      path, timeout))
+        records.append(run_with_limit(_child, (fam, seed, n, str(out), given_normals, mesh_only, densify,
+                                               None if meshes is None else str(meshes)), path, timeout))
     rows = summarise(records)
     text = markdown(rows)
     name = "results" + ("" if densify else "-nodensify") + ("-mesh" if mesh_only else "")
@@ -360,7 +393,7 @@ def run_benchmark(out: str | Path, per_family: int = 10, sizes: Sequence[int] = 
                                               "per_family": per_family, "first_part": first_part,
                                               "sizes": list(sizes),
                                               "given_normals": given_normals, "mesh_only": mesh_only,
-                                              "densify": densify,
+                                              "densify": densify, "meshes": None if meshes is None else str(meshes),
                                               "timeout_s": timeout, "cases_done": len(records),
                                               "cases_planned": len(cases),
                                               "wall_seconds_this_run": time.perf_counter() - wall})
