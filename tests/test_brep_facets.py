@@ -115,3 +115,20 @@ def test_the_fallback_takes_only_the_triangles_over_of_a_large_face():
     assert np.linalg.norm(v[f[tri]].mean(axis=1) - v[0], axis=1).max() < 15.0
     off = fit_brep(v, f, BRepConfig(**cfg, facet_partial=False)).report
     assert off.n_facets == 0 and off.hausdorff == pytest.approx(plain.hausdorff)
+
+
+@pytest.mark.parametrize("lift, expect_all", [(0.2, True), (0.01, False)])
+def test_face_points_over_are_the_face_samples_off_the_mesh(lift, expect_all):
+    from build123d import Face, Plane as BPlane
+
+    from paramcad.brep.check import face_points_over
+
+    box = trimesh.creation.box(extents=(40.0, 40.0, 10.0))  # top at z = 5 mm
+    v, f = check_closed_mesh(np.asarray(box.vertices, dtype=np.float64), np.asarray(box.faces, dtype=np.int64))
+    topo = mesh_topology(v, f)
+    face = Face.make_rect(20.0, 20.0, BPlane.XY.offset(5.0 + lift)).wrapped
+    pts = face_points_over(face, topo, 400.0, float(topo.areas.sum()), 20_000, 0.05)
+    if expect_all:  # every sample of a face 0.2 mm above the top lies 0.2 mm off the mesh
+        assert len(pts) >= 16 and np.allclose(pts[:, 2], 5.2) and np.abs(pts[:, :2]).max() <= 10.0
+    else:
+        assert len(pts) == 0

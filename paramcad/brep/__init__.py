@@ -46,6 +46,7 @@ from paramcad.brep.check import (
     StageSeconds,
     brep_to_mesh,
     deviation_stats,
+    face_points_over,
     mesh_to_brep,
     mesh_to_faces,
     topology_status,
@@ -291,7 +292,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         if facet_rounds < config.facet_rounds and best[1] is not facet_base:  # not again when the last did no better
             bseg = facet_base = best[1]
             take, n_whole, n_part = _facet_choice(topo, bseg, best[4][0], np.maximum(best[4][1], best[5][1]),
-                                                  faceted, config)
+                                                  faceted, config, best[3].faces)
             if len(take):
                 facet_rounds += 1
                 faceted[take] = True
@@ -428,18 +429,22 @@ def _refine(
 
 def _facet_choice(
     topo: MeshTopology, seg: Segmentation, d_m2b: np.ndarray, per_patch: np.ndarray, faceted: np.ndarray,
-    config: BRepConfig,
+    config: BRepConfig, brep_faces: Any = None,
 ) -> tuple[np.ndarray, int, int]:
     """The triangles the facet step makes plane faces: of each patch over the tolerance (the
     furthest over first; not the facets already made), all of them when it has at most
     ``facet_max_faces``, else (``facet_partial``) those whose mesh -> B-Rep samples are over the
-    tolerance and the triangles of the patch that share a vertex with them; until the facets would
-    pass ``facet_max_share`` of the mesh area.
+    tolerance, or, when none is (the face is over from its own side), the triangles nearest the
+    face's samples that are over it (``brep_faces``: the solid's TopoDS_Face per patch), and the
+    triangles of the patch that share a vertex with them; until the facets would pass
+    ``facet_max_share`` of the mesh area.
 
     d_m2b : (7 F,) distances of :func:`mesh_to_brep` / :func:`mesh_to_faces` (patch order);
     per_patch : (P,) largest distance either way, mm; faceted : (F,) bool, the facets so far.
     Returns the triangles, and how many patches gave all and some of theirs.
     """
+    from scipy.spatial import cKDTree
+
     tol = config.tolerance
     faces_of = seg.patch_faces()
     tri_d = np.zeros(len(seg.labels))
@@ -454,7 +459,11 @@ def _facet_choice(
             pick = fp
         elif config.facet_partial:
             hot = fp[tri_d[fp] > tol]
-            if not len(hot):  # over only from the B-Rep side (or an edge): no triangle to take
+            if not len(hot) and brep_faces is not None:  # over from the B-Rep side: the triangles under it
+                pts = face_points_over(brep_faces[p], topo, float(topo.areas[fp].sum()), float(topo.areas.sum()),
+                                       config.check_samples, tol)
+                hot = fp[np.unique(cKDTree(topo.centroids[fp]).query(pts)[1])] if len(pts) else hot
+            if not len(hot):  # over at an edge only: its curve, not a triangle, is what is off
                 continue
             pick = fp[np.isin(topo.faces[fp], topo.faces[hot]).any(axis=1)]
         else:

@@ -53,6 +53,7 @@ __all__ = [
     "mesh_to_faces",
     "distances_to_faces",
     "brep_to_mesh",
+    "face_points_over",
     "deviation_stats",
 ]
 
@@ -455,3 +456,16 @@ def brep_to_mesh(
     np.maximum.at(per, own, d)
     return d, per[:n_faces], per[n_faces:]
 
+
+def face_points_over(
+    face: Any, topo: MeshTopology, face_area: float, total_area: float, n_samples: int, tolerance: float
+) -> np.ndarray:
+    """(k, 3) mm: the UV samples of one face, as :func:`brep_to_mesh` takes them (``face_area`` of
+    the patch's triangles against ``total_area`` of the mesh, ``n_samples`` in all), that lie
+    further than ``tolerance`` from the mesh."""
+    from paramcad.metrics import point_to_surface
+
+    pts = _face_points(face, int(max(16, n_samples * face_area / total_area)))
+    if not len(pts):
+        return pts
+    return pts[point_to_surface(pts, topo.vertices, topo.faces) > tolerance]
