@@ -459,6 +459,28 @@ def test_mesh_only_case_measures_both_directions_and_stops(tmp_path):
     assert rec["run"]["started_utc"].endswith("+00:00") and rec["run"]["cpus"] >= 1
 
 
+def test_a_kept_mesh_replaces_the_mesh_stage_and_is_checked(tmp_path):
+    import trimesh
+
+    from paramcad.benchmarks.reconstruct import run_case
+
+    box = trimesh.creation.box(extents=(40.0, 30.0, 10.0))
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    np.savez(kept / "mounting_bracket-4000-2048.npz", vertices=box.vertices, faces=box.faces)
+    rec = run_case("mounting_bracket", 4000, 2048, tmp_path / "a", mesh_only=True, meshes=kept)
+    assert rec["mesh_from"] == str(kept / "mounting_bracket-4000-2048.npz")
+    assert rec["watertight"] and rec["mesh_faces"] == 12 and rec["mesh_genus"] == 0
+    assert rec["mesh_to_truth"]["mean"] > 1.0  # a box is not the bracket: measured, not copied
+    # an open kept mesh is the mesh stage's failure, named
+    np.savez(kept / "mounting_bracket-4000-2048.npz", vertices=box.vertices, faces=box.faces[1:])
+    bad = run_case("mounting_bracket", 4000, 2048, tmp_path / "b", mesh_only=True, meshes=kept)
+    assert bad["stage_failed"] == "mesh" and bad["error"] and not bad["watertight"]
+    # no kept mesh for the case: the mesh stage runs
+    other = run_case("mounting_bracket", 4000, 2048, tmp_path / "c", mesh_only=True, meshes=tmp_path / "none")
+    assert other["mesh_from"] is None and other["watertight"]
+
+
 def _sleeper(args, path):
     import time
 
