@@ -275,6 +275,7 @@ def _kept_mesh(path: Path) -> Any:
 
     from paramcad.brep.mesh import check_closed_mesh
     from paramcad.errors import PointCloudError
+    from paramcad.reconstruct.handles import genus
 
     try:
         with np.load(path) as data:
@@ -282,9 +283,8 @@ def _kept_mesh(path: Path) -> Any:
     except (OSError, KeyError, ValueError) as exc:
         raise PointCloudError(f"{path}: not a kept mesh (vertices, faces): {exc}") from exc
     v, f = check_closed_mesh(v, f)
-    euler = len(v) - len(np.unique(np.sort(np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1),
-                                   axis=0)) + len(f)
-    return SimpleNamespace(vertices=v, faces=f, report={"checks": {"failed": [], "euler": int(euler)}})
+    euler = 2 - 2 * genus(v, f)
+    return SimpleNamespace(vertices=v, faces=f, report={"checks": {"failed": [], "euler": euler}})
 
 
 def _child(args: tuple, path: str) -> None:
