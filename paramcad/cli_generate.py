@@ -60,8 +60,20 @@ def _spec_from_args(args: argparse.Namespace):
     return DesignSpec(category, labels=labels, **values)
 
 
+def _correction_weights(text: str) -> tuple[float, ...]:
+    """``--correction-weights`` value: six comma-separated numbers."""
+    try:
+        w = tuple(float(v) for v in text.split(","))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"need 6 comma-separated numbers, got {text!r}") from e
+    if len(w) != 6:
+        raise argparse.ArgumentTypeError(f"need 6 comma-separated numbers (length, curvature, thickness, "
+                                         f"symmetry, volume, local thickness), got {len(w)}")
+    return w
+
+
 def _cmd_generate(args: argparse.Namespace) -> int:
-    from paramcad.generate.generator import generate
+    from paramcad.generate.generator import STRONG_CORRECTION, generate
     from paramcad.io import write_point_cloud
     from paramcad.io.atomic import write_json_atomic
     from paramcad.viz import plot_points
@@ -71,9 +83,14 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         "condition_t_max": None if args.condition_t_max < 0 else args.condition_t_max}
     if args.length_box is not None:
         sampler["length_box"] = None if args.length_box == 0 else args.length_box
+    eta, weights = args.eta, args.correction_weights
+    if args.strong_correction:
+        eta = STRONG_CORRECTION["eta_correction"] if eta is None else eta
+        weights = STRONG_CORRECTION["correction_weights"] if weights is None else weights
     result = generate(spec, n=args.n, points=args.points, steps=args.steps, seed=args.seed,
                       guidance_scale=args.guidance, correction=not args.no_correction,
-                      eta_correction=args.eta, correction_steps=args.correction_steps,
+                      eta_correction=1e-3 if eta is None else eta, correction_weights=weights,
+                      correction_steps=args.correction_steps,
                       checkpoint=args.checkpoint, num_threads=args.threads,
                       correction_max_step=args.correction_max_step, ddim_eta=args.ddim_eta, **sampler)
     out = Path(args.out)
@@ -138,7 +155,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance scale")
     s.add_argument("--no-correction", action="store_true", help="switch off the Formula 10 correction")
-    s.add_argument("--eta", type=float, default=1e-3, help="Formula 10 step size")
+    s.add_argument("--eta", type=float, help="Formula 10 step size (default 1e-3, the paper)")
+    s.add_argument("--correction-weights", type=_correction_weights, metavar="W,W,W,W,W,W",
+                   help="weights of the six L_cons terms in Formula 10 (length, curvature, thickness, "
+                        "symmetry, volume, local thickness; default all 1, the paper)")
+    s.add_argument("--strong-correction", action="store_true",
+                   help="the measured stronger correction, paramcad.generate.generator.STRONG_CORRECTION "
+                        "(eta and weights; --eta and --correction-weights win where given)")
     s.add_argument("--correction-steps", type=int, help="correct only the last k steps (default: every step)")
     s.add_argument("--correction-max-step", type=float, default=0.005,
                    help="trust region: most a point moves in one correction, model units (0.005 = 0.5 mm)")

@@ -100,6 +100,17 @@ def test_cli_generate_writes_clouds_previews_and_json(tmp_path):
                  "--no-png", "--format", "npz", "-o", str(out)]) == 0
     assert json.loads((out / "generated.json").read_text())["sampler"]["length_box"] is None
     assert main(["generate", "--length", "9999", "-o", str(out)]) == 2  # out of bounds: a clear error, exit 2
+    assert main(["generate", "--length", "180", "--thickness", "2.5", "--steps", "2", "--correction-steps", "1",
+                 "--strong-correction", "--no-png", "--format", "npz", "-o", str(out)]) == 0
+    sampler = json.loads((out / "generated.json").read_text())["sampler"]
+    assert sampler["eta_correction"] == 0.1 and sampler["correction_weights"] == [1, 0.1, 1, 1, 1, 1]
+    assert main(["generate", "--length", "180", "--steps", "2", "--correction-steps", "1", "--strong-correction",
+                 "--eta", "0.01", "--correction-weights", "0,0,1,0,0,1", "--no-png", "--format", "npz",
+                 "-o", str(out)]) == 0
+    sampler = json.loads((out / "generated.json").read_text())["sampler"]  # explicit flags win
+    assert sampler["eta_correction"] == 0.01 and sampler["correction_weights"] == [0, 0, 1, 0, 0, 1]
+    with pytest.raises(SystemExit):
+        main(["generate", "--length", "180", "--correction-weights", "1,2", "-o", str(out)])
 
 
 def test_cli_generate_from_text_uses_the_parser(tmp_path):

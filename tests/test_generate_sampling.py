@@ -150,6 +150,51 @@ def test_consistency_loss_counts_given_parameters_only():
         consistency_loss(p, c, lambda q: q[..., :5].mean(1))
 
 
+def test_consistency_loss_weights_scale_each_normalised_residual():
+    c = _cond()
+    p = torch.randn(2, 500, 3) * 50
+    g = toy_measure(p)
+    w = torch.tensor([0.5, 1.0, 3.0, 1.0, 1.0, 1.0], dtype=torch.float64)
+    loss = consistency_loss(p, c, toy_measure, w)
+    expect0 = (0.5 * (g[0, 0] - 250.0) / 500.0) ** 2
+    expect1 = (0.5 * (g[1, 0] - 120.0) / 500.0) ** 2 + (3.0 * (g[1, 2] - 30.0) / 10.0) ** 2
+    assert torch.allclose(loss, torch.stack([expect0, expect1]), rtol=1e-5)
+    # a zero weight drops its term: row 1 keeps only the thickness
+    only = consistency_loss(p, c, toy_measure, torch.tensor([0.0, 0, 1, 0, 0, 0]))
+    assert float(only[0]) == 0.0
+    assert torch.allclose(only[1], ((g[1, 2] - 30.0) / 10.0) ** 2, rtol=1e-5)
+
+
+def test_correction_weights_steer_only_the_weighted_terms():
+    """Row 1 asks for length 120 mm and thickness 30 mm; the Gaussian data give ~170 mm for
+    both. With the paper's weights eta = 0.1 corrects the thickness (s = 1/10 mm) and barely
+    the length (s = 1/500 mm); weighted (50, 1, 0, 1, 1, 1) it corrects the length and leaves
+    the thickness exactly where the uncorrected sampler puts it. Measured (length, thickness):
+    off (172.4, 166.0), paper weights (172.4, 32.8), weighted (127.6, 166.0) mm."""
+    s = DDIMScheduler()
+    c = _cond()
+    kw = dict(n_points=512, steps=50, measure_fn=toy_measure, coord_scale_mm=SCALE, correction_max_step=None,
+              eta_correction=0.1)
+    x_t = torch.randn(2, 512, 3, generator=torch.Generator().manual_seed(3))
+    off = sample(GaussianEps(s), s, c, correction=False, x_T=x_t, **kw)
+    paper = sample(GaussianEps(s), s, c, x_T=x_t, **kw)
+    length = sample(GaussianEps(s), s, c, x_T=x_t, correction_weights=(50, 1, 0, 1, 1, 1), **kw)
+    g_off, g_paper, g_len = (toy_measure(o.points_mm.double())[1] for o in (off, paper, length))
+    assert abs(float(g_paper[2]) - 30.0) < 0.05 * abs(float(g_off[2]) - 30.0)  # thickness corrected
+    assert abs(float(g_len[0]) - 120.0) < 0.25 * abs(float(g_off[0]) - 120.0)  # length corrected
+    assert abs(float(g_len[2] - g_off[2])) < 1e-3 * float(g_off[2])  # thickness left alone
+    # l_cons stays the unweighted Formula 8
+    assert torch.allclose(length.l_cons, consistency_loss(length.points_mm, c, toy_measure), rtol=1e-5)
+
+
+@pytest.mark.parametrize("bad", [(1, 1, 1), (1, 1, 1, 1, 1, -1), (0,) * 6, (1, 1, float("nan"), 1, 1, 1), "abc"])
+def test_bad_correction_weights_are_named(bad):
+    s = DDIMScheduler()
+    with pytest.raises(SamplingError, match="correction_weights"):
+        sample(GaussianEps(s), s, _cond(), n_points=64, steps=5, measure_fn=toy_measure, coord_scale_mm=SCALE,
+               correction_weights=bad)
+
+
 @pytest.mark.parametrize("mode", ["x0", "model"])
 def test_gradient_correction_lowers_consistency_loss(mode):
     """Same start noise, with and without Formula 10: the correction lowers L_cons.

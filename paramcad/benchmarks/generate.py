@@ -14,8 +14,8 @@ parameters, category and labels):
   test parts of the category (same count), mean-L2 Chamfer after centring;
 * controllability (the paper's Table 1): |g(x) - c| per parameter, mean, std
   and max, g = ``measure_cloud``, c = the B-Rep value, for the samplers:
-  conditional with the correction (the paper's eta = 1e-3, and ``eta_strong``),
-  conditional without it, and the
+  conditional with the correction (the paper's eta = 1e-3, ``eta_strong``, and
+  ``generator.STRONG_CORRECTION``: eta_c 0.1 with weighted terms), conditional without it, and the
   unconditional branch of the same network (null condition: the
   classifier-free-guidance model trained with condition dropout), plus the
   floor: g on the part's own 2,048-point cloud against c (what the estimator
@@ -96,14 +96,20 @@ def _condition(parts: list[Any]) -> Any:
                               np.stack([p.labels for p in parts]).astype(np.float32))
 
 
+MODES: tuple[str, ...] = ("corrected", "corrected_strong", "corrected_weighted", "uncorrected", "unconditional",
+                          "estimator_floor")
+"""The controllability columns, in table order."""
+
+
 def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: int = 6,
             n: int | None = None, eta_correction: float = 1e-3, ddim_eta: float = 0.0,
             condition_t_max: int | None | str = "default", guidance_scale: float = 1.0,
-            length_box: float | None | str = "default") -> np.ndarray:
+            length_box: float | None | str = "default",
+            correction_weights: tuple[float, ...] | None = None) -> np.ndarray:
     """(B, 2048, 3) mm samples for ``cond`` (or ``n`` unconditional ones), in batches; x0_hat
     clamped, the condition interval and the length box as in ``generate`` ("default":
     ``CONDITION_T_MAX``, ``LENGTH_BOX_MARGIN``); ``guidance_scale`` w of classifier-free
-    guidance (1: plain conditional)."""
+    guidance (1: plain conditional); ``correction_weights`` those of Formula 10's terms (None: 1)."""
     import torch
 
     from paramcad.generate.generator import CLIP_X0, CONDITION_T_MAX, LENGTH_BOX_MARGIN, sampling_scheduler
@@ -121,7 +127,8 @@ def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: 
                    guidance_scale=guidance_scale,
                    generator=torch.Generator().manual_seed(seed + i), clip_x0=CLIP_X0,
                    condition_t_max=CONDITION_T_MAX if condition_t_max == "default" else condition_t_max,
-                   length_box=LENGTH_BOX_MARGIN if length_box == "default" else length_box)
+                   length_box=LENGTH_BOX_MARGIN if length_box == "default" else length_box,
+                   correction_weights=correction_weights)
         out.append(s.points_mm.detach().numpy().astype(np.float64))
     return np.concatenate(out)
 
@@ -264,11 +271,15 @@ def _training(run: Path | None, ck: Any) -> dict[str, Any]:
 
 def run_generate_benchmark(data: str, out: str | Path, per_category: int = 10, steps: int = 200,
                            checkpoint: str | None = None, run: str | None = None, seed: int = 0,
-                           eta_strong: float | None = 0.1) -> dict[str, Any]:
-    """Run every section (resumable); returns and writes the results."""
+                           eta_strong: float | None = 0.1, weighted: bool = True) -> dict[str, Any]:
+    """Run every section (resumable); returns and writes the results.
+
+    ``weighted``: also the sampler ``corrected_weighted``, Formula 10 with
+    ``generator.STRONG_CORRECTION`` (its eta_c and term weights).
+    """
     import torch
 
-    from paramcad.generate.generator import load_default_model
+    from paramcad.generate.generator import STRONG_CORRECTION, load_default_model
     from paramcad.io.atomic import write_json_atomic, write_text_atomic
 
     torch.set_num_threads(1)
@@ -284,6 +295,8 @@ def run_generate_benchmark(data: str, out: str | Path, per_category: int = 10, s
     modes: list[tuple[str, dict[str, Any]]] = [("corrected", dict(correction=True))]
     if eta_strong:
         modes.append(("corrected_strong", dict(correction=True, eta_correction=eta_strong)))
+    if weighted:
+        modes.append(("corrected_weighted", dict(correction=True, **STRONG_CORRECTION)))
     modes += [("uncorrected", dict(correction=False)), ("unconditional", dict(correction=False))]
     for mode, kw in modes:
         npy = out / "sections" / f"clouds_{mode}.npy"
@@ -318,8 +331,7 @@ def tables_markdown(res: dict[str, Any]) -> str:
              "local_thickness": "mm"}
     paper = {"length": 2.3, "curvature": 0.015, "thickness": 0.8, "symmetry": 0.02, "volume": 1.5,
              "local_thickness": 0.6}
-    cols = [m for m in ("corrected", "corrected_strong", "uncorrected", "unconditional", "estimator_floor")
-            if m in res["controllability"]]
+    cols = [m for m in MODES if m in res["controllability"]]
     lines = [f"Controllability |g(x) − c| (mean ± std / max), {len(res['parts'])} test conditions, "
              f"{res['steps']} DDIM steps", "",
              "| parameter | paper Table 1 | " + " | ".join(m.replace("_", " ") for m in cols) + " |",
@@ -375,8 +387,7 @@ def _plot(res: dict[str, Any], path: Path) -> None:
     from paramcad.spec.params import PARAMETER_NAMES, normalisation_vector
 
     s = normalisation_vector()
-    modes = [m for m in ("corrected", "corrected_strong", "uncorrected", "unconditional", "estimator_floor")
-             if m in res["controllability"]]
+    modes = [m for m in MODES if m in res["controllability"]]
     fig, ax = plt.subplots(figsize=(9, 4))
     w = 0.8 / len(modes)
     for k, m in enumerate(modes):
@@ -648,7 +659,7 @@ def _cmd_step(args: argparse.Namespace) -> int:
 
 def _cmd(args: argparse.Namespace) -> int:
     res = run_generate_benchmark(args.data, args.out, args.per_category, args.steps, args.checkpoint, args.run,
-                                 args.seed, args.eta_strong or None)
+                                 args.seed, args.eta_strong or None, not args.no_weighted)
     print(tables_markdown(res))
     return 0
 
@@ -664,6 +675,8 @@ def register(bsub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--eta-strong", type=float, default=0.1,
                    help="also sample with this Formula 10 step size (0: skip); the paper's 1e-3 is always run")
+    s.add_argument("--no-weighted", action="store_true",
+                   help="skip the sampler with paramcad.generate.generator.STRONG_CORRECTION (eta and weights)")
     s.set_defaults(func=_cmd)
     c = bsub.add_parser("generate-compare", help="denoiser checkpoints side by side on the validation split")
     c.add_argument("--data", required=True, help="dataset directory")

@@ -17,7 +17,8 @@ import time
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Mapping
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -29,7 +30,8 @@ from paramcad.generate.schedulers import DDIMScheduler
 from paramcad.generate.upsample import MAX_POINTS, MIN_POINTS, resample
 from paramcad.spec.params import PARAMETER_NAMES
 
-__all__ = ["Generation", "generate", "CLIP_X0", "CONDITION_T_MAX", "LENGTH_BOX_MARGIN", "DEFAULT_CHECKPOINT",
+__all__ = ["Generation", "generate", "CLIP_X0", "CONDITION_T_MAX", "LENGTH_BOX_MARGIN", "STRONG_CORRECTION",
+           "DEFAULT_CHECKPOINT",
            "load_default_model", "as_design_spec", "sampling_scheduler"]
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "weights" / "denoiser"
@@ -55,6 +57,21 @@ the training frame centres each part's box with its length along an axis, and 1.
 validation parts at 200 DDIM steps the box lowered the Chamfer distance to the part
 23.2 -> 15.9 mm and |g - c| length 105 -> 10 mm, volume 207 -> 162 cm^3 (docs/generate.md,
 "The length box")."""
+
+STRONG_CORRECTION: Mapping[str, Any] = MappingProxyType({
+    "eta_correction": 0.1,
+    "correction_weights": (1.0, 0.1, 1.0, 1.0, 1.0, 1.0),
+})
+"""A stronger Formula 10 than the paper's (ours; ``generate(..., **STRONG_CORRECTION)``, the CLI's
+``--strong-correction``): eta_c = 0.1 with the curvature term weighted 0.1. With the paper's
+normalisation (s = 100 mm for curvature) the curvature term dominates the gradient although
+on generated clouds its residual is at the estimator's floor (0.014 mm^-1 on the test parts'
+own clouds): at eta_c = 0.1 with equal weights the step follows it, curvature falls below
+the floor and the walls thin (thickness 1.30 -> 1.60 mm). On 12 validation parts at 200
+DDIM steps, against the paper's eta_c = 1e-3: thickness 1.30 -> 1.17 mm, local thickness
+1.35 -> 0.93 mm, symmetry 0.250 -> 0.170, volume 151 -> 80 cm^3, curvature 0.011 -> 0.013
+mm^-1, length 10.8 -> 11.2 mm (docs/generate.md, "Weighted correction"). Not the default:
+the issue and the paper fix eta_c = 1e-3. It costs the same."""
 
 
 @dataclass(frozen=True)
@@ -165,6 +182,7 @@ def generate(
     ddim_eta: float = 0.0,
     condition_t_max: int | None = CONDITION_T_MAX,
     length_box: float | None = LENGTH_BOX_MARGIN,
+    correction_weights: Sequence[float] | None = None,
 ) -> Generation:
     """Generate ``n`` point clouds (mm) of the part ``spec`` asks for.
 
@@ -187,6 +205,9 @@ def generate(
     length_box : where the spec gives the length L, x0_hat is held inside the cube of
         side ``length_box`` x L about the centre at every step (``LENGTH_BOX_MARGIN``;
         None: no box, the paper).
+    correction_weights : (6,) weights of the six terms of Formula 10's L_cons
+        (PARAMETER_NAMES order; None: all 1, the paper). ``STRONG_CORRECTION`` holds the
+        measured stronger setting (eta_c and weights, docs/generate.md).
     """
     t0 = time.time()
     for name, v, lo in (("n", n, 1), ("steps", steps, 1), ("seed", seed, 0)):
@@ -205,7 +226,7 @@ def generate(
                  batch_size=None if cond is not None else n, generator=torch.Generator().manual_seed(seed),
                  measure_fn=measure_cloud, num_threads=num_threads, clip_x0=clip_x0,
                  correction_max_step=correction_max_step, eta=ddim_eta, condition_t_max=condition_t_max,
-                 length_box=length_box)
+                 length_box=length_box, correction_weights=correction_weights)
     base = out.points_mm.detach()
     with torch.no_grad():
         measured = measure_cloud(base.double()).numpy()
@@ -224,5 +245,6 @@ def generate(
         sampler={"steps": steps, "seed": seed, "guidance_scale": guidance_scale, "correction": correction,
                  "eta_correction": eta_correction, "correction_steps": correction_steps,
                  "correction_max_step": correction_max_step, "ddim_eta": ddim_eta, "clip_x0": clip_x0,
-                 "condition_t_max": condition_t_max, "length_box": length_box},
+                 "condition_t_max": condition_t_max, "length_box": length_box,
+                 "correction_weights": None if correction_weights is None else [float(w) for w in correction_weights]},
     )

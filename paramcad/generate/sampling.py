@@ -37,6 +37,11 @@ measure its effect (``SampleOutput.l_cons``, ``l_cons_trace``). Too large a
 step overshoots and diverges (plain gradient descent on a quadratic); on the
 toy test, eta = 0.1 converged and eta = 10 diverged.
 
+Term weights (``correction_weights``, ours): L_cons = sum_k (w_k (g_k - c_k) s_k)^2, w = 1
+by default (Formula 8). With s = NORMALISATION the curvature term (s = 100 mm) dominates the
+gradient while its residual on generated clouds is at the estimator's floor; the measured
+weighting of ``generator.STRONG_CORRECTION`` lowers it (docs/generate.md, "Weighted correction").
+
 Length box (``length_box``, ours; on in ``generate``): where the request gives the
 length L, x0_hat is clamped at every step to the cube [-m L / 2, m L / 2]^3 (mm), m the
 margin, and eps re-derived from it, the same operation as ``clip_x0`` with a bound per
@@ -57,7 +62,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import torch
 
@@ -74,6 +79,7 @@ __all__ = [
     "ddim_invert",
     "guided_eps",
     "consistency_loss",
+    "check_correction_weights",
     "default_measure_fn",
     "x0_bound",
     "CORRECTION_GRADS",
@@ -117,10 +123,12 @@ def default_measure_fn() -> MeasureFn:
     return measure_cloud
 
 
-def consistency_loss(points_mm: torch.Tensor, cond: Condition, measure_fn: MeasureFn) -> torch.Tensor:
-    """Formula 8 per sample: sum_k mask_k ((g_k(X) - c_k) * s_k)^2 -> (B,).
+def consistency_loss(points_mm: torch.Tensor, cond: Condition, measure_fn: MeasureFn,
+                     weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Formula 8 per sample: sum_k mask_k (w_k (g_k(X) - c_k) * s_k)^2 -> (B,).
 
     points_mm : (B, N, 3) mm; ``cond.params`` already holds c_k * s_k.
+    weights : optional (6,) w_k >= 0 on the normalised residuals (None: all 1, the paper).
     Terms where the measurement is non-finite are left out; clouds with
     non-finite coordinates (a diverged early estimate) are not measured and
     get NaN, so they carry no gradient.
@@ -131,7 +139,7 @@ def consistency_loss(points_mm: torch.Tensor, cond: Condition, measure_fn: Measu
         out = torch.full((B,), float("nan"), dtype=points_mm.dtype, device=points_mm.device)
         if bool(finite.any()):
             out = out.index_put((finite.nonzero().flatten(),),
-                                consistency_loss(points_mm[finite], cond[finite], measure_fn))
+                                consistency_loss(points_mm[finite], cond[finite], measure_fn, weights))
         return out
     g = measure_fn(points_mm)
     if not isinstance(g, torch.Tensor) or g.shape != (B, 6):
@@ -141,7 +149,24 @@ def consistency_loss(points_mm: torch.Tensor, cond: Condition, measure_fn: Measu
     diff = g * s - cond.params.to(g.dtype)
     keep = cond.param_mask & torch.isfinite(diff)
     diff = torch.where(keep, diff, torch.zeros_like(diff))
+    if weights is not None:
+        diff = diff * weights.to(dtype=diff.dtype, device=diff.device)
     return (diff**2).sum(dim=-1)
+
+
+def check_correction_weights(weights: Sequence[float] | None) -> torch.Tensor | None:
+    """``correction_weights`` as a (6,) float64 tensor (None stays None); SamplingError if
+    it is not six finite numbers >= 0, or all of them 0."""
+    if weights is None:
+        return None
+    try:
+        w = torch.as_tensor([float(v) for v in weights], dtype=torch.float64)
+    except (TypeError, ValueError) as e:
+        raise SamplingError(f"correction_weights must be 6 numbers (PARAMETER_NAMES order), got {weights!r}") from e
+    if w.shape != (6,) or not bool(torch.isfinite(w).all()) or bool((w < 0).any()) or not bool((w > 0).any()):
+        raise SamplingError("correction_weights must be 6 finite numbers >= 0, not all 0 "
+                            f"(PARAMETER_NAMES order), got {weights!r}")
+    return w
 
 
 def guided_eps(
@@ -231,6 +256,7 @@ def sample(
     correction_max_step: float | None = 0.005,
     condition_t_max: int | None = None,
     length_box: float | None = None,
+    correction_weights: Sequence[float] | None = None,
 ) -> SampleOutput:
     """Generate point clouds for ``cond`` (B requests) by DDIM with guidance and Formula 10.
 
@@ -266,6 +292,9 @@ def sample(
         length L, x0_hat is clamped to [-m L / 2, m L / 2] mm per coordinate at every step
         (with ``clip_x0``, the tighter bound holds). None (default): no box. ``generate``
         passes ``LENGTH_BOX_MARGIN``.
+    correction_weights : (6,) weights w_k >= 0 of the normalised residuals in Formula 10's
+        L_cons, PARAMETER_NAMES order (``consistency_loss``); None: all 1 (Formula 8, the
+        paper). ``l_cons`` of the result stays the unweighted Formula 8.
     num_threads : torch CPU threads for this call (restored after); None keeps
         the current setting (on a loaded 2-core machine 1 was often faster than 2).
     ``l_cons`` of the result is computed when a measurement was used (correction
@@ -280,7 +309,7 @@ def sample(
             return sample(model, scheduler, cond, n_points, steps, guidance_scale, eta_correction, correction,
                           generator, measure_fn, correction_grad, batch_size, x_T, eta, return_trace,
                           coord_scale_mm, correction_steps, None, clip_x0, correction_max_step, condition_t_max,
-                          length_box)
+                          length_box, correction_weights)
         finally:
             torch.set_num_threads(before)
     _check_common(model, scheduler, cond, guidance_scale)
@@ -291,6 +320,7 @@ def sample(
     if correction_max_step is not None and (isinstance(correction_max_step, bool) or not isinstance(
             correction_max_step, (int, float)) or not correction_max_step > 0):
         raise SamplingError(f"correction_max_step must be a positive number or None, got {correction_max_step!r}")
+    weights = check_correction_weights(correction_weights)
     B = cond.batch_size if cond is not None else (1 if batch_size is None else batch_size)
     if cond is not None and batch_size is not None and batch_size != B:
         raise SamplingError(f"batch_size {batch_size} does not match the condition batch {B}")
@@ -351,12 +381,12 @@ def sample(
             if not do_correct or i < first_corrected:
                 if return_trace:
                     with torch.no_grad():
-                        trace.append(consistency_loss(x0_hat * scale, cond, mfn).detach())
+                        trace.append(consistency_loss(x0_hat * scale, cond, mfn, weights).detach())
                 x = x_prev
                 continue
             if correction_grad == "x0":
                 x0 = x0_hat.detach().requires_grad_(True)
-                loss = consistency_loss(x0 * scale, cond, mfn)
+                loss = consistency_loss(x0 * scale, cond, mfn, weights)
                 (grad,) = torch.autograd.grad(loss.sum(), x0, allow_unused=True)
                 factor = scheduler.alpha_bar(t_prev) ** 0.5
             else:
@@ -366,7 +396,7 @@ def sample(
                                                t_prev, xp)
                 else:
                     x0p = xp
-                loss = consistency_loss(x0p * scale, cond, mfn)
+                loss = consistency_loss(x0p * scale, cond, mfn, weights)
                 (grad,) = torch.autograd.grad(loss.sum(), xp, allow_unused=True)
                 factor = 1.0
             trace.append(loss.detach())
