@@ -493,6 +493,22 @@ def _writer(args, path):
     write_json_atomic(path, _rec(args[0], args[2], watertight=True))
 
 
+def _killed(args, path):
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGKILL)  # what the kernel's OOM killer does
+
+
+def test_a_case_killed_before_the_limit_is_a_crash_not_a_timeout(tmp_path):
+    from paramcad.benchmarks.reconstruct import run_with_limit
+
+    rec = run_with_limit(_killed, ("a", 1, 25000), tmp_path / "oom.json", timeout=60.0)
+    assert rec["stage_failed"] == "crash" and "out of memory?" in rec["error"]
+    slow = run_with_limit(_sleeper, ("a", 1, 2048), tmp_path / "slow.json", timeout=1.0)
+    assert slow["stage_failed"] == "timeout" and "killed at the time limit" in slow["error"]
+
+
 def test_time_limit_and_resume(tmp_path):
     import time
 

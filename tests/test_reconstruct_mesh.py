@@ -125,6 +125,34 @@ def test_untangle_reverts_a_fold():
     np.testing.assert_allclose(fixed[0], s.vertices[0])
 
 
+def _brute_force_pairs(v, f):
+    from paramcad.reconstruct.checks import _tri_tri_overlap
+
+    i, j = np.triu_indices(len(f), k=1)
+    share = np.any(f[i][:, :, None] == f[j][:, None, :], axis=(1, 2))
+    i, j = i[~share], j[~share]
+    hit = _tri_tri_overlap(v[f[i]], v[f[j]], 1e-9 * max(float(np.ptp(v, axis=0).max()), 1.0))
+    return np.stack([i[hit], j[hit]], axis=1)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), n_big=st.integers(0, 12), big_size=st.floats(2.0, 40.0))
+def test_self_intersecting_pairs_equals_brute_force_with_large_faces(seed, n_big, big_size):
+    """Small random triangles plus up to 12 large ones of different sizes (the candidate search
+    treats faces above the 90th-percentile radius apart): the same pairs as all-pairs testing."""
+    rng = np.random.default_rng(seed)
+    n = 150
+    small = rng.uniform(0, 20, (n, 1, 3)) + rng.normal(0, 0.8, (n, 3, 3))
+    sizes = big_size * rng.uniform(0.2, 1.0, (n_big, 1, 1))
+    large = rng.uniform(0, 20, (n_big, 1, 3)) + rng.normal(0, 1.0, (n_big, 3, 3)) * sizes
+    v = np.concatenate([small, large]).reshape(-1, 3)
+    f = np.arange(len(v)).reshape(-1, 3)
+    f[1::7, 0] = f[0:-1:7, 1][: len(f[1::7])]  # every 7th face shares a vertex with the one before
+    got = self_intersecting_pairs(v, f)
+    want = _brute_force_pairs(v, f)
+    assert {tuple(p) for p in got.tolist()} == {tuple(p) for p in want.tolist()}
+
+
 def test_kink_angles_of_a_cube_and_a_fine_sphere():
     box = trimesh.creation.box((10.0, 10.0, 10.0))
     # each triangle: one coplanar and two perpendicular neighbours of equal area -> arccos(1/sqrt 3)

@@ -329,7 +329,8 @@ def run_with_limit(target: Any, args: tuple, path: Path, timeout: float) -> dict
     proc = mp.get_context("fork").Process(target=target, args=(args, str(path)))
     proc.start()
     proc.join(timeout)
-    if proc.is_alive():
+    timed_out = proc.is_alive()
+    if timed_out:
         proc.kill()
         proc.join()
     partial = Path(str(path) + ".partial")
@@ -338,8 +339,12 @@ def run_with_limit(target: Any, args: tuple, path: Path, timeout: float) -> dict
                "hausdorff_ok": False, "gmsh_ok": False, "seconds": {}}
         if partial.exists():  # the stages that finished before the limit
             rec.update(json.loads(partial.read_text()))
-        rec.update(stage_failed="timeout" if proc.exitcode in (None, -9) else "crash",
-                   error=f"no result after {time.perf_counter() - t:.0f} s (exit code {proc.exitcode})"
+        # killed by us at the limit: "timeout"; killed by someone else (the kernel's OOM killer
+        # sends SIGKILL too) or died: "crash"
+        rec.update(stage_failed="timeout" if timed_out else "crash",
+                   error=f"no result after {time.perf_counter() - t:.0f} s (exit code {proc.exitcode}"
+                         + (", killed at the time limit)" if timed_out else
+                            ", SIGKILL before the time limit: out of memory?)" if proc.exitcode == -9 else ")")
                          + (f", while running {rec.pop('running')}" if "running" in rec else ""))
         write_json_atomic(path, rec)
     partial.unlink(missing_ok=True)

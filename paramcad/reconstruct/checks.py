@@ -101,6 +101,14 @@ def _plane_separated(t1: np.ndarray, t2: np.ndarray, tol: float) -> np.ndarray:
     return out
 
 
+def _ball_pairs(tree: Any, centres: np.ndarray, radii: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """(k, 2) int pairs (ids[i], j) for every point j of ``tree`` within radii[i] of centres[i]."""
+    hits = tree.query_ball_point(centres, r=radii)
+    lens = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+    return np.stack([np.repeat(ids, lens),
+                     np.fromiter((j for h in hits for j in h), dtype=np.int64, count=int(lens.sum()))], axis=1)
+
+
 def self_intersecting_pairs(
     vertices: np.ndarray, faces: np.ndarray, chunk: int = 100_000
 ) -> np.ndarray:
@@ -116,21 +124,23 @@ def self_intersecting_pairs(
     tol = 1e-9 * max(extent, 1.0)
     # candidate pairs: bounding spheres overlap, |c_a - c_b| <= r_a + r_b. One
     # query_pairs at 2 * max(r) would be swamped by a few large faces, so pairs
-    # among the faces up to the 90th-percentile radius come from query_pairs and
-    # pairs involving a larger face from a ball query around each of those.
+    # among the faces up to the 90th-percentile radius r_cut come from query_pairs,
+    # and pairs with a larger face a from ball queries around it: a small face b
+    # lies within r_a + r_cut, a large one no larger than a within 2 r_a. (Each
+    # large face once queried r_a + max(r): on a 25,000-point knob's mesh being
+    # untangled, r_cut 0.46 mm and a few faces of 10-20 mm, 8,400 balls of ~20 mm
+    # took the process to 20 GB and the machine's OOM killer.)
     tree = cKDTree(cen)
     r_cut = float(np.quantile(rad, 0.9))
     pairs = tree.query_pairs(r=2.0 * r_cut + tol, output_type="ndarray").reshape(-1, 2)
     big = np.flatnonzero(rad > r_cut)
     if big.size:
-        hits = tree.query_ball_point(cen[big], r=rad[big] + float(rad.max()) + tol)
-        lens = np.fromiter((len(h) for h in hits), dtype=np.int64, count=big.size)
-        extra = np.stack([np.repeat(big, lens),
-                          np.fromiter((j for h in hits for j in h), dtype=np.int64,
-                                      count=int(lens.sum()))], axis=1)
-        j_small = rad[extra[:, 1]] <= r_cut
-        keep = (extra[:, 0] != extra[:, 1]) & (j_small | (extra[:, 0] < extra[:, 1]))
-        pairs = np.concatenate([pairs, extra[keep]])  # may repeat a pair: hits deduplicated
+        near_small = _ball_pairs(tree, cen[big], rad[big] + r_cut + tol, big)
+        near_small = near_small[rad[near_small[:, 1]] <= r_cut]
+        near_big = _ball_pairs(cKDTree(cen[big]), cen[big], 2.0 * rad[big] + tol, np.arange(big.size))
+        near_big = big[near_big]
+        near_big = near_big[(near_big[:, 0] != near_big[:, 1]) & (rad[near_big[:, 1]] <= rad[near_big[:, 0]])]
+        pairs = np.concatenate([pairs, near_small, near_big])  # may repeat a pair: hits deduplicated
     if pairs.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
     a, b = pairs[:, 0], pairs[:, 1]
