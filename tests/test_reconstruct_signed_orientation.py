@@ -68,6 +68,48 @@ def test_thin_wall_box_shell_signed_beats_mst(n, signed_min):
     assert info["method"] == "signed" and info["energy_signed"] < info["energy_mst"]
 
 
+def _comb(n: int, gap: float, slots: int = 8, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A 60 x 40 x 20 mm block with ``slots`` grooves ``gap`` mm wide and 16 mm deep: points and
+    outward normals. Across a groove the two parallel faces have air, not material, between."""
+    import manifold3d as m3
+    import trimesh
+
+    body = m3.Manifold.cube((60.0, 40.0, 20.0))
+    for i in range(slots):
+        body = body - m3.Manifold.cube((gap, 50.0, 16.0)).translate((5.0 + 6.5 * i, -5.0, 4.0))
+    mesh = body.to_mesh()
+    tm = trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts), process=False)
+    p, fi = trimesh.sample.sample_surface(tm, n, seed=seed)
+    return np.asarray(p), tm.face_normals[fi]
+
+
+def test_grooves_mislead_the_prior_and_the_edge_weight_picks_mst():
+    """1.5 mm grooves at 25,000 points: the wall-side prior reads each groove as a wall and
+    points its faces inward; the signed result has 45 % of the signs right, MST 99 %. MST
+    violates less edge weight (7,302 against 9,175) but more prior (6,940 against 142):
+    compared with the prior in (before session 22) the signed result was returned."""
+    p, truth = _comb(25_000, 1.5)
+    raw = pca_normals(p)
+    ok = lambda x: (np.einsum("ij,ij->i", x, truth) > 0).mean()  # noqa: E731
+    alone, _ = orient_normals_signed(p, raw, compare_mst=False)
+    chosen, info = orient_normals_signed(p, raw)
+    assert ok(alone) < 0.6
+    assert info["method"] == "mst" and ok(chosen) >= 0.98
+    assert info["energy_mst"] < info["energy_signed"] and info["prior_mst"] > info["prior_signed"]
+
+
+def test_the_knob_whose_grooves_broke_poisson_is_oriented():
+    """The benchmark's 25,000-point control knob, seed 4001 (session 22: signed 49.8 % right,
+    chosen; Poisson then gave 156 components and no closed mesh). Measured now: MST, 99.7 %."""
+    from paramcad.benchmarks.reconstruct import GT_DEFLECTION, ground_truth_solid
+    from paramcad.sampling import sample_surface, tessellate
+
+    v, f = tessellate(ground_truth_solid("control_knob", 4001), deflection=GT_DEFLECTION)
+    p, truth, _ = sample_surface(v, f, 25_000, np.random.default_rng(4001))
+    nrm, info = estimate_normals(p, orientation="signed")
+    assert info["method"] == "mst" and (np.einsum("ij,ij->i", nrm, truth) > 0).mean() >= 0.98
+
+
 def test_solids_keep_every_normal_outward():
     for p, truth in (A.sphere(2048)[:2], A.torus(2048)[:2]):
         nrm, info = estimate_normals(p, orientation="signed")

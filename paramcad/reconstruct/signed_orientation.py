@@ -25,8 +25,14 @@ does not use.
    a 1e-6 ridge keeps it so). The signs are ``sign(x)``.
 3. Components of the graph with almost no prior take the MST result; every
    component is finally flipped outward by the divergence score; and the whole
-   answer is compared with plain MST on the discrete energy (violated edge
-   weight + ``mu`` x violated prior confidence): the lower one is returned.
+   answer is compared with plain MST on the violated edge weight: the lower one
+   is returned. The prior is left out of that comparison because it can be
+   wrong: across a groove (two parallel faces with air, not material, between)
+   it points the normals the wrong way. On a 25,000-point control knob (seed
+   4001) it was right on 58 % of the points it was confident on, the signed
+   result had 50 % wrong signs against MST's 0.3 %, and the comparison with the
+   prior in it chose the signed one: Poisson's surface fell apart (156
+   components, not watertight).
 
 Measured on the seven families (2 parts each, ``docs/reconstruct.md``):
 wrong signs at 25,000 points 0.00-0.06 (MST: up to 0.52), at 2,048 points on
@@ -146,8 +152,9 @@ def orient_normals_signed(
     mst_k, gamma : the MST fallback's graph (:func:`orient_normals`).
     compare_mst : return the MST result where it has the lower energy (False: never).
     Returns (oriented (n, 3) normals, info) with keys ``method`` ("signed" or
-    "mst", whichever has the lower energy), ``energy_signed``, ``energy_mst``,
-    ``prior_cover`` (share of points with confidence > 0.3), ``components``,
+    "mst", whichever violates less edge weight), ``energy_signed``, ``energy_mst``
+    (their violated edge weights), ``prior_signed``, ``prior_mst`` (violated prior
+    confidence x mu, not compared), ``prior_cover`` (share of points with confidence > 0.3), ``components``,
     ``flipped_components`` and ``scores`` (as :func:`orient_normals`).
     """
     from paramcad.reconstruct.normals import _score, orient_normals
@@ -199,12 +206,14 @@ def orient_normals_signed(
             flipped += 1
         scores.append(abs(s))
 
-    def energy(o: np.ndarray) -> float:
+    def violated(o: np.ndarray) -> tuple[float, float]:
+        """(violated edge weight, violated prior confidence x mu) of the orientation o."""
         sg = np.sign(np.einsum("ij,ij->i", o, nrm))
-        return float(np.sum(w * (sg[rows] * sg[cols] * sigma < 0)) + prior_weight * np.sum(conf * (sg != u)))
+        return float(np.sum(w * (sg[rows] * sg[cols] * sigma < 0))), float(prior_weight * np.sum(conf * (sg != u)))
 
-    e_signed, e_mst = energy(out), energy(mst)
-    info = {"energy_signed": e_signed, "energy_mst": e_mst, "prior_cover": float(np.mean(conf > 0.3))}
+    (e_signed, p_signed), (e_mst, p_mst) = violated(out), violated(mst)
+    info = {"energy_signed": e_signed, "energy_mst": e_mst, "prior_signed": p_signed, "prior_mst": p_mst,
+            "prior_cover": float(np.mean(conf > 0.3))}
     if compare_mst and e_mst < e_signed:
         return mst, {**mst_info, **info, "method": "mst"}
     return out, {**info, "method": "signed", "components": int(ncomp), "flipped_components": flipped,
