@@ -98,14 +98,16 @@ def test_grooves_mislead_the_prior_and_the_edge_weight_picks_mst():
     assert info["energy_mst"] < info["energy_signed"] and info["prior_mst"] > info["prior_signed"]
 
 
-def test_the_knob_whose_grooves_broke_poisson_is_oriented():
-    """The benchmark's 25,000-point control knob, seed 4001 (session 22: signed 49.8 % right,
-    chosen; Poisson then gave 156 components and no closed mesh). Measured now: MST, 99.7 %."""
+@pytest.mark.parametrize("seed", [4001, 4002])
+def test_the_knobs_whose_grooves_broke_poisson_are_oriented(seed):
+    """The benchmark's 25,000-point control knobs of seeds 4001 and 4002 (session 22: the
+    signed result chosen with 49.8 % and 77.9 % of the signs right; Poisson then gave no
+    closed mesh, or one far from the points). Measured now: MST, 99.7 % and 98.2 %."""
     from paramcad.benchmarks.reconstruct import GT_DEFLECTION, ground_truth_solid
     from paramcad.sampling import sample_surface, tessellate
 
-    v, f = tessellate(ground_truth_solid("control_knob", 4001), deflection=GT_DEFLECTION)
-    p, truth, _ = sample_surface(v, f, 25_000, np.random.default_rng(4001))
+    v, f = tessellate(ground_truth_solid("control_knob", seed), deflection=GT_DEFLECTION)
+    p, truth, _ = sample_surface(v, f, 25_000, np.random.default_rng(seed))
     nrm, info = estimate_normals(p, orientation="signed")
     assert info["method"] == "mst" and (np.einsum("ij,ij->i", nrm, truth) > 0).mean() >= 0.98
 

@@ -25,14 +25,17 @@ does not use.
    a 1e-6 ridge keeps it so). The signs are ``sign(x)``.
 3. Components of the graph with almost no prior take the MST result; every
    component is finally flipped outward by the divergence score; and the whole
-   answer is compared with plain MST on the violated edge weight: the lower one
-   is returned. The prior is left out of that comparison because it can be
+   answer is compared with plain MST on the violated edge weight: the signed
+   result is returned where it violates at least 4 % less, MST otherwise. The prior is left out of that comparison because it can be
    wrong: across a groove (two parallel faces with air, not material, between)
    it points the normals the wrong way. On a 25,000-point control knob (seed
    4001) it was right on 58 % of the points it was confident on, the signed
    result had 50 % wrong signs against MST's 0.3 %, and the comparison with the
    prior in it chose the signed one: Poisson's surface fell apart (156
-   components, not watertight).
+   components, not watertight). The margin: on the knob of seed 4002 (signed
+   78 % right, MST 98 %) the signed result violated 2.6 % less edge weight;
+   where the signed result was the better one on the 42 benchmark clouds of
+   docs/reconstruct.md it violated 6.7-93 % less.
 
 Measured on the seven families (2 parts each, ``docs/reconstruct.md``):
 wrong signs at 25,000 points 0.00-0.06 (MST: up to 0.52), at 2,048 points on
@@ -141,6 +144,7 @@ def orient_normals_signed(
     gamma: float = 1.0,
     compare_mst: bool = True,
     cross_wall: bool = True,
+    mst_margin: float = 0.04,
 ) -> tuple[np.ndarray, dict]:
     """Orient ``normals`` outward with the signed graph and wall-side priors (module docstring).
 
@@ -150,7 +154,8 @@ def orient_normals_signed(
     min_edge_weight : lighter edges are dropped (they join sheets across creases);
     min_component_prior : a graph component with less total prior confidence takes the MST signs;
     mst_k, gamma : the MST fallback's graph (:func:`orient_normals`).
-    compare_mst : return the MST result where it has the lower energy (False: never).
+    compare_mst : return the MST result unless the signed one violates less edge weight by more
+        than ``mst_margin`` (a share of MST's; False: never MST).
     Returns (oriented (n, 3) normals, info) with keys ``method`` ("signed" or
     "mst", whichever violates less edge weight), ``energy_signed``, ``energy_mst``
     (their violated edge weights), ``prior_signed``, ``prior_mst`` (violated prior
@@ -214,7 +219,7 @@ def orient_normals_signed(
     (e_signed, p_signed), (e_mst, p_mst) = violated(out), violated(mst)
     info = {"energy_signed": e_signed, "energy_mst": e_mst, "prior_signed": p_signed, "prior_mst": p_mst,
             "prior_cover": float(np.mean(conf > 0.3))}
-    if compare_mst and e_mst < e_signed:
+    if compare_mst and e_signed >= (1.0 - mst_margin) * e_mst:
         return mst, {**mst_info, **info, "method": "mst"}
     return out, {**info, "method": "signed", "components": int(ncomp), "flipped_components": flipped,
                  "scores": scores}
