@@ -98,11 +98,11 @@ def test_grooves_mislead_the_prior_and_the_edge_weight_picks_mst():
     assert info["energy_mst"] < info["energy_signed"] and info["prior_mst"] > info["prior_signed"]
 
 
-@pytest.mark.parametrize("seed", [4001, 4002])
+@pytest.mark.parametrize("seed", [4001, 4002, 4003])
 def test_the_knobs_whose_grooves_broke_poisson_are_oriented(seed):
-    """The benchmark's 25,000-point control knobs of seeds 4001 and 4002 (session 22: the
-    signed result chosen with 49.8 % and 77.9 % of the signs right; Poisson then gave no
-    closed mesh, or one far from the points). Measured now: MST, 99.7 % and 98.2 %."""
+    """The benchmark's 25,000-point control knobs of seeds 4001-4003 (session 22: the
+    signed result chosen with 49.8, 77.9 and 42.4 % of the signs right; Poisson then gave no
+    closed mesh, or one far from the points). Measured now: MST, 99.7, 98.2 and 99.9 %."""
     from paramcad.benchmarks.reconstruct import GT_DEFLECTION, ground_truth_solid
     from paramcad.sampling import sample_surface, tessellate
 

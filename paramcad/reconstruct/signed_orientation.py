@@ -26,7 +26,10 @@ does not use.
 3. Components of the graph with almost no prior take the MST result; every
    component is finally flipped outward by the divergence score; and the whole
    answer is compared with plain MST on the violated edge weight: the signed
-   result is returned where it violates at least 4 % less, MST otherwise. The prior is left out of that comparison because it can be
+   result is returned where it violates at least 4 % less, and no more of the
+   prior than MST (a solve that contradicts its own prior has gone astray: a
+   25,000-point knob, seed 4003, 42 % right, 15 % less edge weight, twice MST's
+   prior violation), MST otherwise. The prior is left out of that comparison because it can be
    wrong: across a groove (two parallel faces with air, not material, between)
    it points the normals the wrong way. On a 25,000-point control knob (seed
    4001) it was right on 58 % of the points it was confident on, the signed
@@ -155,7 +158,7 @@ def orient_normals_signed(
     min_component_prior : a graph component with less total prior confidence takes the MST signs;
     mst_k, gamma : the MST fallback's graph (:func:`orient_normals`).
     compare_mst : return the MST result unless the signed one violates less edge weight by more
-        than ``mst_margin`` (a share of MST's; False: never MST).
+        than ``mst_margin`` (a share of MST's) and no more prior (False: never MST).
     Returns (oriented (n, 3) normals, info) with keys ``method`` ("signed" or
     "mst", whichever violates less edge weight), ``energy_signed``, ``energy_mst``
     (their violated edge weights), ``prior_signed``, ``prior_mst`` (violated prior
@@ -219,7 +222,7 @@ def orient_normals_signed(
     (e_signed, p_signed), (e_mst, p_mst) = violated(out), violated(mst)
     info = {"energy_signed": e_signed, "energy_mst": e_mst, "prior_signed": p_signed, "prior_mst": p_mst,
             "prior_cover": float(np.mean(conf > 0.3))}
-    if compare_mst and e_signed >= (1.0 - mst_margin) * e_mst:
+    if compare_mst and (e_signed >= (1.0 - mst_margin) * e_mst or p_signed > p_mst):
         return mst, {**mst_info, **info, "method": "mst"}
     return out, {**info, "method": "signed", "components": int(ncomp), "flipped_components": flipped,
                  "scores": scores}
