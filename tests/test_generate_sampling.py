@@ -187,7 +187,8 @@ def test_correction_weights_steer_only_the_weighted_terms():
     assert torch.allclose(length.l_cons, consistency_loss(length.points_mm, c, toy_measure), rtol=1e-5)
 
 
-@pytest.mark.parametrize("bad", [(1, 1, 1), (1, 1, 1, 1, 1, -1), (0,) * 6, (1, 1, float("nan"), 1, 1, 1), "abc"])
+@pytest.mark.parametrize("bad", [(1, 1, 1), (1, 1, 1, 1, 1, -1), (0,) * 6, (1, 1, float("nan"), 1, 1, 1), "abc",
+                                 "111111"])
 def test_bad_correction_weights_are_named(bad):
     s = DDIMScheduler()
     with pytest.raises(SamplingError, match="correction_weights"):

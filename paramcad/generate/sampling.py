@@ -159,6 +159,8 @@ def check_correction_weights(weights: Sequence[float] | None) -> torch.Tensor | 
     it is not six finite numbers >= 0, or all of them 0."""
     if weights is None:
         return None
+    if isinstance(weights, (str, bytes)):  # "111111" would read as six ones
+        raise SamplingError(f"correction_weights must be 6 numbers (PARAMETER_NAMES order), got {weights!r}")
     try:
         w = torch.as_tensor([float(v) for v in weights], dtype=torch.float64)
     except (TypeError, ValueError) as e:
