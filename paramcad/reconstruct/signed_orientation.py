@@ -29,8 +29,8 @@ does not use.
    result is returned where it violates at least 4 % less, and no more of the
    prior than MST (a solve that contradicts its own prior has gone astray: a
    25,000-point knob, seed 4003, 42 % right, 15 % less edge weight, twice MST's
-   prior violation), MST otherwise. The prior is left out of that comparison because it can be
-   wrong: across a groove (two parallel faces with air, not material, between)
+   prior violation), MST otherwise. The prior is left out of the edge-weight
+   comparison because it can be wrong: across a groove (two parallel faces with air, not material, between)
    it points the normals the wrong way. On a 25,000-point control knob (seed
    4001) it was right on 58 % of the points it was confident on, the signed
    result had 50 % wrong signs against MST's 0.3 %, and the comparison with the
@@ -160,7 +160,7 @@ def orient_normals_signed(
     compare_mst : return the MST result unless the signed one violates less edge weight by more
         than ``mst_margin`` (a share of MST's) and no more prior (False: never MST).
     Returns (oriented (n, 3) normals, info) with keys ``method`` ("signed" or
-    "mst", whichever violates less edge weight), ``energy_signed``, ``energy_mst``
+    "mst", by the rule of ``compare_mst``), ``energy_signed``, ``energy_mst``
     (their violated edge weights), ``prior_signed``, ``prior_mst`` (violated prior
     confidence x mu, not compared), ``prior_cover`` (share of points with confidence > 0.3), ``components``,
     ``flipped_components`` and ``scores`` (as :func:`orient_normals`).
