@@ -139,6 +139,18 @@ def test_bad_inputs_raise():
         estimate_normals(p, orientation="random")
     with pytest.raises(SpecError, match="orientation"):
         NormalConfig(orientation="hoppe")
+    with pytest.raises(SpecError, match="mst_margin"):
+        NormalConfig(mst_margin=1.0)
+
+
+def test_mst_margin_reaches_the_choice():
+    """On the sandwich with PCA normals the signed graph violates 503 of MST's 3,879 edge
+    weight (13 %): taken at the default 4 % margin, not when it must beat MST by 99.9 %."""
+    p, truth = _sandwich()
+    default, info = estimate_normals(p)
+    strict, strict_info = estimate_normals(p, mst_margin=NormalConfig(mst_margin=0.999).mst_margin)
+    assert info["method"] == "signed" and strict_info["method"] == "mst"
+    assert info["energy_signed"] < 0.2 * info["energy_mst"]
 
 
 @pytest.mark.parametrize("family, seed", [("hub_cap", 4000), ("radome", 4007)])

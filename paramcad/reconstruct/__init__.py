@@ -170,7 +170,8 @@ def reconstruct_mesh(
     t = time.perf_counter()
     if given is None:
         nrm, ninfo = estimate_normals(pts, k=config.normals.k, orient_k=config.normals.orient_k,
-                                      gamma=config.normals.gamma, orientation=config.normals.orientation)
+                                      gamma=config.normals.gamma, orientation=config.normals.orientation,
+                                      mst_margin=config.normals.mst_margin)
         report["normals"] = {"source": "pca", "orientation": ninfo.get("method", "mst"),
                              "components": ninfo["components"], "flipped_components": ninfo["flipped_components"]}
     else:

@@ -54,12 +54,15 @@ class NormalConfig:
     orient_k: int = 8                      # ours: kNN graph of the MST propagation
     gamma: float = 1.0                     # ours: edge-tilt term of the MST weight (0 = Hoppe)
     orientation: str = "signed"            # ours: "signed" (wall-side priors, signed_orientation.py) or "mst"
+    mst_margin: float = 0.04               # ours: "signed" must violate this share less edge weight than MST
 
     def __post_init__(self) -> None:
-        if self.orientation not in ("signed", "mst"):
-            from paramcad.errors import SpecError
+        from paramcad.errors import SpecError
 
+        if self.orientation not in ("signed", "mst"):
             raise SpecError(f"NormalConfig.orientation must be 'signed' or 'mst', got {self.orientation!r}")
+        if not 0.0 <= self.mst_margin < 1.0:
+            raise SpecError(f"NormalConfig.mst_margin must be in [0, 1), got {self.mst_margin!r}")
 
 
 @dataclass(frozen=True)

@@ -180,13 +180,15 @@ def estimate_normals(
     orient_k: int = 8,
     gamma: float = 1.0,
     orientation: str = "signed",
+    mst_margin: float = 0.04,
 ) -> tuple[np.ndarray, dict]:
     """PCA normals (``k``), consistently oriented and outward.
 
     orientation : "signed" (:func:`paramcad.reconstruct.signed_orientation.orient_normals_signed`,
     the signed graph with wall-side priors, which falls back to MST where that
     scores better) or "mst" (:func:`orient_normals` alone, Hoppe's propagation);
-    ``orient_k`` and ``gamma`` configure the MST graph in both.
+    ``orient_k`` and ``gamma`` configure the MST graph in both; ``mst_margin`` is the
+    share of MST's violated edge weight by which "signed" must beat it.
     Returns ((n, 3) unit normals, info from the orientation function).
     """
     raw = pca_normals(points, k)
@@ -195,5 +197,5 @@ def estimate_normals(
     if orientation == "signed":
         from paramcad.reconstruct.signed_orientation import orient_normals_signed
 
-        return orient_normals_signed(points, raw, mst_k=orient_k, gamma=gamma)
+        return orient_normals_signed(points, raw, mst_k=orient_k, gamma=gamma, mst_margin=mst_margin)
     raise PointCloudError(f"orientation: expected 'signed' or 'mst', got {orientation!r}")
