@@ -928,3 +928,35 @@ def test_a_small_patch_over_the_tolerance_keeps_the_best_of_its_other_projection
     monkeypatch.setattr(F, "_frame_candidates", lambda loop, normals, areas, mean: worse)
     fitted = dataclasses.replace(fitted, bound=0.05)
     assert F._reframe_small(Topo(), None, 0, np.arange(6), np.zeros((4, 3)), BRepConfig(), fitted) is fitted
+
+
+def test_segment_runs_once_where_no_primitive_was_found(monkeypatch):
+    """Over ``max_patches`` the mesh is segmented again without analytic regions; with no
+    primitive found that second run would repeat the first, and is skipped. With primitives
+    (a cylinder's planes and side) it still runs."""
+    import sys
+
+    mod = sys.modules["paramcad.brep.segment"]  # the package exports the function under the module's name
+    calls: list[bool] = []
+    inner = mod._segment
+
+    def counting(topo, config, analytic, normals):
+        calls.append(analytic)
+        return inner(topo, config, analytic, normals)
+
+    monkeypatch.setattr(mod, "_segment", counting)
+    topo = mesh_topology(*check_closed_mesh(*_icosphere(3)))
+    cfg = BRepConfig(min_patches=2, max_patches=4)
+    seg = segment(topo, cfg)
+    assert not seg.primitives and seg.n_patches > cfg.max_patches
+    assert calls == [True]
+    free = inner(topo, cfg, False, scale_normals(topo, cfg.normal_scale))
+    assert np.array_equal(seg.labels, free.labels)
+
+    calls.clear()
+    can = trimesh.creation.cylinder(radius=20.0, height=30.0, sections=96)
+    topo_c = mesh_topology(*check_closed_mesh(can.vertices, can.faces))
+    one = BRepConfig(min_patches=1, max_patches=1)
+    with_prims = segment(topo_c, one)
+    assert calls == [True, False] and with_prims.n_patches >= 3
+    assert inner(topo_c, one, True, scale_normals(topo_c, one.normal_scale)).primitives
