@@ -960,3 +960,19 @@ def test_segment_runs_once_where_no_primitive_was_found(monkeypatch):
     with_prims = segment(topo_c, one)
     assert calls == [True, False] and with_prims.n_patches >= 3
     assert inner(topo_c, one, True, scale_normals(topo_c, one.normal_scale)).primitives
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 30), st.integers(2, 30), st.floats(0.0, 3.0))
+def test_segments_cross_with_box_culling_equals_all_pairs(seed, k, m, shift):
+    """The culled test against every pair of segments, on random walks that share an end
+    point (a loop's borders at a corner) or are shifted apart."""
+    from paramcad.brep.borders import _crossing_matrix, _segments_cross
+
+    rng = np.random.default_rng(seed)
+    p = np.cumsum(rng.normal(size=(k, 2)), axis=0)
+    q = np.cumsum(rng.normal(size=(m, 2)), axis=0) + p[-1] + np.array([shift, 0.0])
+    if shift < 1.0:
+        q[0] = p[-1]
+    assert _segments_cross(p, q) == bool(_crossing_matrix(p, q).any())
+    assert _segments_cross(q, p) == bool(_crossing_matrix(q, p).any())

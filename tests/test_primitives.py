@@ -355,3 +355,20 @@ def test_two_parallel_planes_closer_than_the_band_are_separated():
     assert sorted(len(d.inliers) for d in det) == [1500, 1500]
     merged = ransac_planes(p, nrm, distance_threshold=1.5, min_support=300, seed=0, bands=1)
     assert all(len(d.inliers) != 1500 for d in merged)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=3, max_size=3).filter(
+    lambda v: np.linalg.norm(v) > 1e-6))
+def test_orthonormal_frame_is_the_cross_product_frame(v):
+    """The scalar version against its definition: e1 = unit(helper x d) with helper the
+    least-aligned coordinate axis, e2 = d x e1; right-handed and orthonormal."""
+    d = np.asarray(v) / np.linalg.norm(v)
+    e1, e2 = orthonormal_frame(np.asarray(v))
+    helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+    ref1 = np.cross(helper, d)
+    ref1 /= np.linalg.norm(ref1)
+    np.testing.assert_allclose(e1, ref1, atol=1e-14)
+    np.testing.assert_allclose(e2, np.cross(d, ref1), atol=1e-14)
+    np.testing.assert_allclose(np.cross(e1, e2), d, atol=1e-14)
+    assert abs(e1 @ e2) < 1e-14 and abs(np.linalg.norm(e1) - 1) < 1e-14 and abs(np.linalg.norm(e2) - 1) < 1e-14

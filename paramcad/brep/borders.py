@@ -285,8 +285,14 @@ def _crossing_matrix(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     Touching (e.g. at a shared end point) does not count: an orientation
     below 1e-9 of the product of the segment lengths is taken as zero.
     """
-    a, b = p[:-1, None, :], p[1:, None, :]
-    c, d = q[None, :-1, :], q[None, 1:, :]
+    return _pair_crossings(p[:-1], p[1:], q[:-1], q[1:])
+
+
+def _pair_crossings(a0: np.ndarray, b0: np.ndarray, c0: np.ndarray, d0: np.ndarray) -> np.ndarray:
+    """(m, k) bool: segment a0[i]-b0[i] (m, 2) crosses c0[j]-d0[j] (k, 2) properly (as
+    :func:`_crossing_matrix`)."""
+    a, b = a0[:, None, :], b0[:, None, :]
+    c, d = c0[None, :, :], d0[None, :, :]
 
     def orient(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
         return (y[..., 0] - x[..., 0]) * (z[..., 1] - x[..., 1]) - (y[..., 1] - x[..., 1]) * (z[..., 0] - x[..., 0])
@@ -305,9 +311,22 @@ def _crossing_matrix(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def _segments_cross(p: np.ndarray, q: np.ndarray) -> bool:
     """Whether polylines p and q (k, 2) cross properly (:func:`_crossing_matrix`)."""
-    if (np.maximum(p.min(axis=0), q.min(axis=0)) > np.minimum(p.max(axis=0), q.max(axis=0))).any():
+    lo, hi = np.maximum(p.min(axis=0), q.min(axis=0)), np.minimum(p.max(axis=0), q.max(axis=0))
+    if (lo > hi).any():
         return False
-    return bool(_crossing_matrix(p, q).any())
+    # a proper crossing lies in both bounding boxes: only segments that reach their overlap
+    # can cross (exact; the loops' borders meet at corners, so most segments are far apart)
+    sp = _segments_in_box(p, lo, hi)
+    sq = _segments_in_box(q, lo, hi)
+    if not (len(sp) and len(sq)):
+        return False
+    return bool(_pair_crossings(p[sp], p[sp + 1], q[sq], q[sq + 1]).any())
+
+
+def _segments_in_box(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Indices of the segments p[i]-p[i + 1] of polyline p (k, 2) whose bounding box meets [lo, hi]."""
+    a, b = p[:-1], p[1:]
+    return np.flatnonzero((np.minimum(a, b) <= hi).all(axis=1) & (np.maximum(a, b) >= lo).all(axis=1))
 
 
 def _self_crosses(p: np.ndarray) -> bool:
