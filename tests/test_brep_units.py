@@ -558,6 +558,8 @@ def test_surface_cache_returns_the_same_fits(sphere_parts):
         if a.kind == "bspline":
             assert np.array_equal(a.poles(), b.poles()) and c is b
     assert len(first.edges) == len(geo.edges) == len(again.edges)
+    assert np.array_equal(geo.corner_points, first.corner_points)
+    assert np.array_equal(geo.corner_points, again.corner_points)
     for a, b, c in zip(geo.edges, first.edges, again.edges):
         # the same curve with a cache as without, and again from the filled cache
         for x in (b, c):

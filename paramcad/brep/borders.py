@@ -72,22 +72,31 @@ def _quadric_position(x0: np.ndarray, n: np.ndarray, ring: np.ndarray) -> np.nda
 
 
 def _corner_points(
-    topo: MeshTopology, seg: Segmentation, vn: np.ndarray, adjacency: tuple[np.ndarray, np.ndarray], max_move: float
+    topo: MeshTopology, seg: Segmentation, vn: np.ndarray, adjacency: tuple[np.ndarray, np.ndarray], max_move: float,
+    cache: dict[Any, Any] | None = None,
 ) -> np.ndarray:
+    """(C, 3) mm: every corner of ``seg`` projected onto its analytic surfaces, or moved
+    onto the quadric of its 2-ring by at most ``max_move``. ``cache``: the free-form
+    corners' positions by vertex (they depend on the mesh only, not on the patches)."""
     off, nb = adjacency
     pts = np.empty((len(seg.corners), 3))
     for i, c in enumerate(seg.corners):
         fs = topo.faces_of_vertex(int(c))
         prims = sorted({int(seg.patch_primitive[l]) for l in seg.labels[fs]} - {-1})
         x0 = topo.vertices[c]
+        key = ("corner", int(c), max_move)
         if prims:
             pts[i] = _project(x0[None], [seg.primitives[k] for k in prims], 60)[0]
+        elif cache is not None and key in cache:
+            pts[i] = cache[key]
         else:
             r1 = nb[off[c] : off[c + 1]]
             ring = np.unique(np.concatenate([nb[off[r] : off[r + 1]] for r in r1] + [r1]))
             ring = ring[ring != c]
             d = _quadric_position(x0, vn[c], topo.vertices[ring]) - x0
             pts[i] = x0 + d * min(1.0, max_move / max(float(np.linalg.norm(d)), 1e-300))
+            if cache is not None:
+                cache[key] = pts[i].copy()
     return pts
 
 

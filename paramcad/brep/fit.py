@@ -349,7 +349,7 @@ def fit_geometry(
     """
     vn = _vertex_normals(topo)
     adjacency = vertex_neighbours(topo)
-    cpts = _corner_points(topo, seg, vn, adjacency, CORNER_MOVE * config.tolerance)
+    cpts = _corner_points(topo, seg, vn, adjacency, CORNER_MOVE * config.tolerance, cache)
     cidx = {int(c): i for i, c in enumerate(seg.corners)}
     faces_of = seg.patch_faces()
     frames: list[FaceGeometry] = []
