@@ -4,7 +4,9 @@ Topology: ``BRepCheck_Analyzer`` valid, exactly one solid with one closed
 shell, no free edges (every edge in exactly two faces).
 
 Size: volume and area from ``BRepGProp`` (adaptive integration, relative
-precision 1e-7) against the mesh's (divergence theorem, sum of triangle areas).
+precision 1e-4: on a 3,009-face fit 8 s against 19 s at 1e-7, the volume and area
+within 1e-7 of those at 1e-7, where the check's bound is 0.5 %) against the mesh's
+(divergence theorem, sum of triangle areas).
 
 Distances, both ways, on points of the actual OCCT geometry:
 
@@ -221,7 +223,7 @@ def topology_status(shape: Any) -> tuple[bool, int, int, int, bool]:
     return valid, counts[0], counts[1], free, closed and counts[1] > 0
 
 
-def volume_area(shape: Any, eps: float = 1e-7) -> tuple[float, float]:
+def volume_area(shape: Any, eps: float = 1e-4) -> tuple[float, float]:
     """Volume (mm^3) and area (mm^2) by adaptive ``BRepGProp`` integration."""
     from OCP.BRepGProp import BRepGProp
     from OCP.GProp import GProp_GProps
