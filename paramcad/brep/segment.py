@@ -141,12 +141,16 @@ def extract_borders(
     order = np.argsort(key)
     skey = key[order]
 
-    def successor(h: int) -> int:
-        k = lab[h] * nv + b[h]
-        i = int(np.searchsorted(skey, k))
-        if i >= len(skey) or skey[i] != k:
-            raise GeometryError(f"segmentation: patch {lab[h]} has an open boundary at vertex {b[h]}")
-        return int(bnd[order[i]])
+    # every boundary half-edge's successor at once (a per-edge searchsorted was ~700,000
+    # calls and 6 s of a 2,048-point fit); a list, so the walk below indexes Python ints
+    nxt = lab[bnd] * nv + b[bnd]
+    at = np.minimum(np.searchsorted(skey, nxt), max(len(skey) - 1, 0))
+    open_ = np.flatnonzero(skey[at] != nxt) if len(skey) else np.zeros(0, dtype=np.int64)
+    if len(open_):
+        h = int(bnd[open_[0]])
+        raise GeometryError(f"segmentation: patch {lab[h]} has an open boundary at vertex {b[h]}")
+    succ_of = dict(zip(bnd.tolist(), bnd[order[at]].tolist()))
+    successor = succ_of.__getitem__
 
     for _attempt in range(3):
         seen = np.zeros(len(a), dtype=bool)
