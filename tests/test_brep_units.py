@@ -978,3 +978,33 @@ def test_segments_cross_with_box_culling_equals_all_pairs(seed, k, m, shift):
         q[0] = p[-1]
     assert _segments_cross(p, q) == bool(_crossing_matrix(p, q).any())
     assert _segments_cross(q, p) == bool(_crossing_matrix(q, p).any())
+
+
+@pytest.mark.parametrize("edge_rounds, expected", [(0, [None]), (2, [None, 1, 2])])
+def test_border_curves_off_the_mesh_are_tightened_after_the_split_rounds(monkeypatch, edge_rounds, expected):
+    """A border curve off the mesh takes the next escalation levels (tight, then the chain)
+    in ``edge_rounds`` rounds of their own once ``max_rounds`` is used up (before session 23
+    in none: a 25,000-point knob ended at 0.0546 mm with only two border curves over). The
+    check is told that border 0 lies off the mesh (the coarse sphere has others over too);
+    fit_geometry's levels are recorded."""
+    import paramcad.brep as B
+
+    real_b2m, real_fit = B.brep_to_mesh, B.fit_geometry
+    seen: list[dict] = []
+
+    def fake_b2m(built, topo, areas, n):
+        d, per, per_edge = real_b2m(built, topo, areas, n)
+        per_edge = per_edge.copy()
+        per_edge[0] = 1.0
+        return d, per, per_edge
+
+    def spy_fit(topo, seg, config, edge_levels=None, cache=None):
+        seen.append(dict(edge_levels or {}))
+        return real_fit(topo, seg, config, edge_levels=edge_levels, cache=cache)
+
+    monkeypatch.setattr(B, "brep_to_mesh", fake_b2m)
+    monkeypatch.setattr(B, "fit_geometry", spy_fit)
+    v, f = _icosphere(3)
+    r = fit_brep(v, f, dataclasses.replace(SMALL, max_rounds=0, edge_rounds=edge_rounds, step_check=False))
+    assert [lv.get(0) for lv in seen] == expected  # border 0: smooth, tight, the chain
+    assert r.report.rounds == edge_rounds and r.report.edges_over_tolerance >= 1

@@ -157,6 +157,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     scaled: list[np.ndarray] = []  # the scale-averaged face normals, once (for every refinement)
     faceted = np.zeros(len(f), dtype=bool)  # mesh faces the facet fallback made plane faces of their own
     facet_rounds = 0
+    late_edge_rounds = 0  # edge rounds after max_rounds
     facet_base: Segmentation | None = None  # the segmentation the last facet step started from
 
     def too_small(patches: np.ndarray) -> np.ndarray:
@@ -281,8 +282,10 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                 h_prev, n_miss_prev = h, n_miss
                 continue
         # edges off the mesh: same patches, tighter curves (then the chain itself)
+        # (``edge_rounds`` more once the split rounds are used up: they refit the curves only)
         edges = [int(b) for b in np.flatnonzero(per_edge > tol) if levels.get(int(b), 0) < 2]
-        if edges and rounds - repairs < config.max_rounds:
+        if edges and (rounds - repairs < config.max_rounds or late_edge_rounds < config.edge_rounds):
+            late_edge_rounds += int(rounds - repairs >= config.max_rounds)
             rounds += 1
             for b in edges:
                 levels[b] = levels.get(b, 0) + 1

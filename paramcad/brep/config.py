@@ -75,6 +75,10 @@ class BRepConfig:
     max_rounds : split-and-refit rounds for patches that miss the tolerance. 8 since a
         round refits only what it changed (session 16: ~10-25 s a round on 2,048-point
         meshes of 400,000 faces, 60-90 s before); 4 before.
+    edge_rounds : rounds that tighten the border curves off the mesh (same patches, the next
+        escalation level of ``_fit_border``) after ``max_rounds`` is used up. Before session
+        23 none: a 25,000-point knob (seed 4005) ended at 0.0546 mm with no face over the
+        tolerance, only border curves, its rounds taken by the splits and the facet step.
     repair_rounds : further rounds that split faces BRepCheck rejects, or merge them
         into a neighbour (a valid solid comes first: on a 2,048-point device shell the
         rounds for the tolerance used up ``max_rounds`` while the repairs had taken 12
@@ -131,6 +135,7 @@ class BRepConfig:
     accept_fraction: float = 0.8
     curve_pole_spacing: float = 3.0
     max_rounds: int = 8
+    edge_rounds: int = 2
     repair_rounds: int = 6
     check_samples: int = 40_000
     step_check: bool = True
@@ -164,7 +169,7 @@ class BRepConfig:
             raise ValueError(f"BRepConfig.surface_grids must be pole counts >= 2, got {self.surface_grids!r}")
         if not (0 < self.primitive_angle_deg < 90 and 0 < self.max_patch_normal_deg < 90):
             raise ValueError("BRepConfig: angles must lie in (0, 90) degrees")
-        for name in ("max_rounds", "lloyd_iterations", "min_patch_faces", "check_samples", "spread_rounds",
+        for name in ("max_rounds", "edge_rounds", "lloyd_iterations", "min_patch_faces", "check_samples", "spread_rounds",
                      "peel_round", "repair_rounds", "facet_rounds", "facet_max_faces"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"BRepConfig.{name} must be >= 0")
