@@ -142,7 +142,7 @@ def extract_borders(
     skey = key[order]
 
     # every boundary half-edge's successor at once (a per-edge searchsorted was ~700,000
-    # calls and 6 s of a 2,048-point fit); a list, so the walk below indexes Python ints
+    # calls and 6 s of a 2,048-point fit); a dict of Python ints for the walk below
     nxt = lab[bnd] * nv + b[bnd]
     at = np.minimum(np.searchsorted(skey, nxt), max(len(skey) - 1, 0))
     open_ = np.flatnonzero(skey[at] != nxt) if len(skey) else np.zeros(0, dtype=np.int64)
