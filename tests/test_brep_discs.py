@@ -137,7 +137,7 @@ def test_repair_split_is_locked_and_stays_split():
     """refine_segmentation(lock=True) (the repair of invalid faces) locks the halves of a
     split patch; a later refinement of other patches does not merge them back."""
     from paramcad.brep.refine import refine_segmentation
-    from paramcad.brep.segment import segment
+    from paramcad.brep.segmentation import segment
 
     m = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
     topo = mesh_topology(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
@@ -163,7 +163,7 @@ def test_repair_split_is_locked_and_stays_split():
 
 
 def _sphere_segmentation():
-    from paramcad.brep.segment import segment
+    from paramcad.brep.segmentation import segment
 
     m = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
     topo = mesh_topology(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
@@ -231,7 +231,7 @@ def test_repair_merges_a_patch_too_small_to_split():
     2 * min_patch_faces a split needs): the patch is gone, its faces joined a neighbour,
     every patch is a disc; asked to split it instead, the 6 faces stay a patch."""
     from paramcad.brep.refine import refine_segmentation
-    from paramcad.brep.segment import Segmentation, extract_borders
+    from paramcad.brep.segmentation import Segmentation, extract_borders
 
     topo, cfg, seg = _sphere_segmentation()
     f, own, _ = _border_face(topo, seg.labels)
@@ -281,7 +281,7 @@ def test_unfold_cuts_a_fold_into_discs_facing_one_way():
     piece a disc and none of them folds."""
     from paramcad.brep.folds import folded_patches
     from paramcad.brep.refine import refine_segmentation
-    from paramcad.brep.segment import Segmentation, extract_borders
+    from paramcad.brep.segmentation import Segmentation, extract_borders
     from paramcad.brep.validity import cut_patches_by_side
 
     topo, labels, polar = _folded_cap()
@@ -310,7 +310,7 @@ def test_refinement_leaves_the_other_patches_as_they_were():
     faces (so its border curves and surface are not fitted again). On a noisy sphere the
     border smoothing and the disc loop, run over the whole mesh, moved faces everywhere."""
     from paramcad.brep.refine import refine_segmentation
-    from paramcad.brep.segment import segment
+    from paramcad.brep.segmentation import segment
 
     m = trimesh.creation.icosphere(subdivisions=5, radius=30.0)
     rng = np.random.default_rng(3)

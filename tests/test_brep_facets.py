@@ -9,7 +9,7 @@ import trimesh
 from paramcad.brep import BRepConfig, fit_brep
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology
 from paramcad.brep.refine import facet_faces, facet_mask, facet_patches
-from paramcad.brep.segment import patch_is_disc, segment
+from paramcad.brep.segmentation import patch_is_disc, segment
 
 # a coarse icosphere: facets up to 0.44 mm from any smooth surface, so a fit with no
 # split rounds leaves every patch over 0.05 mm

@@ -25,7 +25,7 @@ from paramcad.brep.assemble import _occ_curve2d, _occ_curve3d, _occ_surface, _pc
 from paramcad.brep.fit import fit_geometry, wire_crossings
 from paramcad.brep.mesh import check_closed_mesh, mesh_topology, mesh_volume_area, refine_longest_edges
 from paramcad.brep.cells import gauss_map_areas, scale_normals
-from paramcad.brep.segment import extract_borders, patch_is_disc, segment
+from paramcad.brep.segmentation import extract_borders, patch_is_disc, segment
 from paramcad.errors import GeometryError
 
 
@@ -259,7 +259,7 @@ def test_the_patch_budget_does_not_count_face_noise_as_curvature():
     the clean one; the Gauss map of the scale-averaged normals stays near 4 pi / cone."""
     from dataclasses import replace
 
-    from paramcad.brep.segment import _allocate
+    from paramcad.brep.segmentation import _allocate
 
     v, f = _icosphere(5, radius=30.0)
     rng = np.random.default_rng(1)
@@ -345,7 +345,7 @@ def test_a_face_that_breaks_read_back_from_step_takes_a_repair_round(monkeypatch
 
     from paramcad.brep.roundtrip import RoundTrip
 
-    brep = sys.modules["paramcad.brep"]  # the package: ``paramcad.brep.segment`` etc. are names in it
+    brep = sys.modules["paramcad.brep"]  # the package, whose names fit_brep looks up
     v, f = _icosphere(4)
     plain = fit_brep(v, f, SMALL).report
     sent = []
@@ -735,7 +735,7 @@ def test_the_segmentation_cuts_folded_patches():
     the dimple's patch folds."""
     from paramcad.brep.mesh import mesh_topology
     from paramcad.brep.folds import folded_patches
-    from paramcad.brep.segment import patch_is_disc, segment
+    from paramcad.brep.segmentation import patch_is_disc, segment
 
     v, f = _icosphere(3)
     v[0] *= 0.4
@@ -936,9 +936,7 @@ def test_segment_runs_once_where_no_primitive_was_found(monkeypatch):
     """Over ``max_patches`` the mesh is segmented again without analytic regions; with no
     primitive found that second run would repeat the first, and is skipped. With primitives
     (a cylinder's planes and side) it still runs."""
-    import sys
-
-    mod = sys.modules["paramcad.brep.segment"]  # the package exports the function under the module's name
+    import paramcad.brep.segmentation as mod
     calls: list[bool] = []
     inner = mod._segment
 

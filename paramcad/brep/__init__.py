@@ -60,7 +60,7 @@ from paramcad.brep.folds import folded_patches
 from paramcad.brep.roundtrip import RoundTrip, healed_solid, patches_at, step_round_trip
 from paramcad.brep.cells import scale_normals
 from paramcad.brep.refine import facet_faces, facet_mask, refine_segmentation
-from paramcad.brep.segment import Segmentation, segment
+from paramcad.brep.segmentation import Segmentation, segment
 from paramcad.errors import GeometryError
 
 log = logging.getLogger("paramcad.brep")

@@ -1,5 +1,5 @@
 """Analytic regions of a closed triangle mesh: planes and cylinders (step 1 of
-:func:`paramcad.brep.segment.segment`).
+:func:`paramcad.brep.segmentation.segment`).
 
 Planes and cylinders are detected by RANSAC on the face centroids and normals
 (area weights, :func:`paramcad.primitives.detect_primitives`), each reduced to

@@ -20,7 +20,7 @@ import numpy as np
 
 from paramcad.brep.bspline import CurveFit, fit_curve
 from paramcad.brep.fit import FaceGeometry, Geometry
-from paramcad.brep.segment import Segmentation
+from paramcad.brep.segmentation import Segmentation
 
 __all__ = ["BuiltSolid", "build_solid"]
 

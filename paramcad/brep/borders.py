@@ -18,7 +18,7 @@ from paramcad.brep.chain_surface import ChainNeighbourhood
 from paramcad.brep.config import BRepConfig
 from paramcad.brep.geometry import FaceGeometry
 from paramcad.brep.mesh import MeshTopology
-from paramcad.brep.segment import Segmentation
+from paramcad.brep.segmentation import Segmentation
 from paramcad.primitives import Cylinder, Plane, orthonormal_frame
 
 __all__ = ["CORNER_MOVE", "wire_crossings", "face_crossings"]

@@ -2,7 +2,7 @@
 over a scale, Gauss-map areas and geodesic k-means cells.
 
 Pure functions over a :class:`~paramcad.brep.mesh.MeshTopology` and per-face arrays;
-used by :mod:`paramcad.brep.segment` (the first segmentation),
+used by :mod:`paramcad.brep.segmentation` (the first segmentation),
 :mod:`paramcad.brep.validity` (the disc rules) and :mod:`paramcad.brep.refine`.
 """
 

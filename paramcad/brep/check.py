@@ -42,7 +42,7 @@ import numpy as np
 from paramcad.brep.assemble import BuiltSolid
 from paramcad.brep.fit import BARYCENTRIC, Geometry
 from paramcad.brep.mesh import MeshTopology
-from paramcad.brep.segment import Segmentation
+from paramcad.brep.segmentation import Segmentation
 
 __all__ = [
     "HISTOGRAM_EDGES",

@@ -46,7 +46,7 @@ class BRepConfig:
         0: the raw face normals, the first version).
     patch_budget : "gauss_map" (the Gauss-map area over one normal cone) or
         "curvature" (integral of the squared normal turning rate, the first version);
-        see :mod:`paramcad.brep.segment`, step 2.
+        see :mod:`paramcad.brep.segmentation`, step 2.
     spread_rounds : rounds of the segmentation's disc loop that enforce
         ``max_patch_normal_deg``; later rounds accept every disc (on noisy
         meshes splits and merges of small patches can cycle without end).

@@ -84,7 +84,7 @@ from paramcad.brep.chain_surface import ChainNeighbourhood, chain_neighbourhood,
 from paramcad.brep.config import BRepConfig
 from paramcad.brep.geometry import BARYCENTRIC, EdgeGeometry, FaceGeometry, Geometry
 from paramcad.brep.mesh import MeshTopology
-from paramcad.brep.segment import Segmentation
+from paramcad.brep.segmentation import Segmentation
 from paramcad.primitives import Cylinder, Plane, orthonormal_frame
 
 __all__ = ["FaceGeometry", "EdgeGeometry", "Geometry", "fit_geometry", "wire_crossings", "BARYCENTRIC", "CORNER_MOVE"]

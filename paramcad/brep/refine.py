@@ -15,7 +15,7 @@ import numpy as np
 from paramcad.brep.cells import edge_weights, scale_normals
 from paramcad.brep.config import BRepConfig
 from paramcad.brep.mesh import MeshTopology
-from paramcad.brep.segment import Segmentation, extract_borders
+from paramcad.brep.segmentation import Segmentation, extract_borders
 from paramcad.brep.validity import (
     DiscRules,
     cut_folds,

@@ -1,4 +1,4 @@
-"""The disc rules of the segmentation (step 4 of :mod:`paramcad.brep.segment`): every
+"""The disc rules of the segmentation (step 4 of :mod:`paramcad.brep.segmentation`): every
 patch becomes a face that OCCT can trim.
 
 Borders are smoothed (a face joins the patch that holds two of its three neighbours,
