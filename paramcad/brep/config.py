@@ -25,6 +25,12 @@ class BRepConfig:
         max_patches (the disc rule gives 1,058 on a 25,000-point knob), the
         refinement may still add this fraction of its count: the knob's benchmark
         mesh stopped at 0.056 mm with no round run, a few patches over 0.05.
+        1.0 since session 24 (0.1 before): a 25,000-point flanged bracket (seed 4006)
+        had 871 of its 3,081 patches over from the first fit, the 10 % cap stopped
+        the splits after one round, and the facet step ended at 0.0785 mm; uncapped,
+        the splits went on for 6 rounds (871 -> 413 over, 4,278 patches, +39 %) until
+        the stall rule stopped them, and the facets met 0.050 mm. The stall rule, not
+        the cap, is what stops splits that noise makes useless.
     degree_cap : highest B-spline degree of curves and surfaces.
     detect_analytic : detect planes and cylinders (exact analytic faces).
     primitive_distance : RANSAC inlier band, mm (None: 0.6 * tolerance).
@@ -109,7 +115,7 @@ class BRepConfig:
     min_patches: int = 100
     max_patches: int = 500
     patch_margin: float = 0.1
-    extra_patches: float = 0.1
+    extra_patches: float = 1.0
     degree_cap: int = 3
     detect_analytic: bool = True
     primitive_distance: float | None = None
