@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
@@ -132,3 +134,35 @@ def test_face_points_over_are_the_face_samples_off_the_mesh(lift, expect_all):
         assert len(pts) >= 16 and np.allclose(pts[:, 2], 5.2) and np.abs(pts[:, :2]).max() <= 10.0
     else:
         assert len(pts) == 0
+
+
+def test_a_face_too_large_for_the_room_left_gives_its_triangles_over():
+    """_facet_choice: a face small enough to take whole but larger than the room left under
+    ``facet_max_share`` gives the triangles over the tolerance and their vertex neighbours
+    instead; without ``facet_partial`` it is passed over. Planted distances: 0.1 mm on the
+    triangles at the dent's vertex, 0 elsewhere."""
+    from paramcad.brep import _facet_choice
+
+    v, f = _dented_sphere()
+    topo = mesh_topology(v, f)
+    cfg = BRepConfig(**dict(NO_SPLITS, min_patches=40, max_patches=400), facet_max_faces=10_000)
+    seg = segment(topo, cfg)
+    tri_d = np.where((f == 0).any(axis=1), 0.1, 0.0)
+    order = np.concatenate(seg.patch_faces())
+    d_m2b = np.repeat(tri_d[order], 7)
+    p = int(seg.labels[np.flatnonzero(tri_d)[0]])
+    assert len(np.unique(seg.labels[tri_d > 0])) == 1  # the dent lies inside one patch
+    per_patch = np.zeros(seg.n_patches)
+    per_patch[p] = 0.1
+    fp = np.flatnonzero(seg.labels == p)
+    over = np.flatnonzero(tri_d > 0)
+    ring = fp[np.isin(f[fp], f[over]).any(axis=1)]
+    share = 0.5 * (topo.areas[ring].sum() + topo.areas[fp].sum()) / topo.areas.sum()  # between the two
+    none = np.zeros(len(f), dtype=bool)
+    roomy = _facet_choice(topo, seg, d_m2b, per_patch, none, dataclasses.replace(cfg, facet_max_share=1.0))
+    assert set(roomy[0]) == set(fp) and roomy[1:] == (1, 0)  # room for it all: the whole face
+    tight = _facet_choice(topo, seg, d_m2b, per_patch, none, dataclasses.replace(cfg, facet_max_share=share))
+    assert set(tight[0]) == set(ring) and len(ring) < len(fp) and tight[1:] == (0, 1)
+    off = _facet_choice(topo, seg, d_m2b, per_patch, none,
+                        dataclasses.replace(cfg, facet_max_share=share, facet_partial=False))
+    assert len(off[0]) == 0 and off[1:] == (0, 0)

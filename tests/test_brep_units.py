@@ -1003,6 +1003,8 @@ def test_border_curves_off_the_mesh_are_tightened_after_the_split_rounds(monkeyp
     monkeypatch.setattr(B, "brep_to_mesh", fake_b2m)
     monkeypatch.setattr(B, "fit_geometry", spy_fit)
     v, f = _icosphere(3)
-    r = fit_brep(v, f, dataclasses.replace(SMALL, max_rounds=0, edge_rounds=edge_rounds, step_check=False))
+    # no facet step: its refit would be one more round (the facets take what fits of the faces over)
+    config = dataclasses.replace(SMALL, max_rounds=0, edge_rounds=edge_rounds, step_check=False, facet_rounds=0)
+    r = fit_brep(v, f, config)
     assert [lv.get(0) for lv in seen] == expected  # border 0: smooth, tight, the chain
     assert r.report.rounds == edge_rounds and r.report.edges_over_tolerance >= 1

@@ -439,8 +439,9 @@ def _facet_choice(
     ``facet_max_faces``, else (``facet_partial``) those whose mesh -> B-Rep samples are over the
     tolerance, or, when none is (the face is over from its own side), the triangles nearest the
     face's samples that are over it (``brep_faces``: the solid's TopoDS_Face per patch), and the
-    triangles of the patch that share a vertex with them; until the facets would pass
-    ``facet_max_share`` of the mesh area.
+    triangles of the patch that share a vertex with them; within ``facet_max_share`` of the
+    mesh area: a face with no room left for all its triangles gives those over the tolerance
+    (``facet_partial``), and one with no room for those either is passed over.
 
     d_m2b : (7 F,) distances of :func:`mesh_to_brep` / :func:`mesh_to_faces` (patch order);
     per_patch : (P,) largest distance either way, mm; faceted : (F,) bool, the facets so far.
@@ -456,24 +457,36 @@ def _facet_choice(
     room = config.facet_max_share * topo.areas.sum() - topo.areas[faceted].sum()
     take: list[np.ndarray] = []
     n_whole = n_part = 0
+
+    def hot(p: int, fp: np.ndarray, sample: bool = True) -> np.ndarray:
+        """The triangles of patch ``p`` over the tolerance and their vertex neighbours in it
+        (``sample``: where no mesh sample is over, those under the face's samples over it)."""
+        over_tri = fp[tri_d[fp] > tol]
+        if not len(over_tri) and sample and brep_faces is not None:  # over from the B-Rep side: the triangles under it
+            pts = face_points_over(brep_faces[p], topo, float(topo.areas[fp].sum()), float(topo.areas.sum()),
+                                   config.check_samples, tol)
+            over_tri = fp[np.unique(cKDTree(topo.centroids[fp]).query(pts)[1])] if len(pts) else over_tri
+        if not len(over_tri):  # over at an edge only: its curve, not a triangle, is what is off
+            return over_tri
+        return fp[np.isin(topo.faces[fp], topo.faces[over_tri]).any(axis=1)]
+
+    smallest = float(topo.areas.min())
     for p in over[np.argsort(-per_patch[over], kind="stable")]:
-        fp = faces_of[p]
-        if len(fp) <= config.facet_max_faces:
-            pick = fp
-        elif config.facet_partial:
-            hot = fp[tri_d[fp] > tol]
-            if not len(hot) and brep_faces is not None:  # over from the B-Rep side: the triangles under it
-                pts = face_points_over(brep_faces[p], topo, float(topo.areas[fp].sum()), float(topo.areas.sum()),
-                                       config.check_samples, tol)
-                hot = fp[np.unique(cKDTree(topo.centroids[fp]).query(pts)[1])] if len(pts) else hot
-            if not len(hot):  # over at an edge only: its curve, not a triangle, is what is off
-                continue
-            pick = fp[np.isin(topo.faces[fp], topo.faces[hot]).any(axis=1)]
-        else:
-            continue
-        area = float(topo.areas[pick].sum())
-        if area > room:
+        if room < smallest:
             break
+        fp = faces_of[p]
+        whole = len(fp) <= config.facet_max_faces
+        if not whole and not config.facet_partial:
+            continue
+        pick = fp if whole else hot(int(p), fp)
+        area = float(topo.areas[pick].sum())
+        if whole and area > room and config.facet_partial and len(fp) > 1:
+            # no room left for the whole face: its triangles over the tolerance may fit (a
+            # 25,000-point flanged bracket ended at 0.0502 mm with 2 faces over for want of room)
+            pick = hot(int(p), fp, sample=False)
+            area = float(topo.areas[pick].sum())
+        if not len(pick) or area > room:
+            continue
         room -= area
         take.append(pick)
         n_whole += int(len(pick) == len(fp))
