@@ -461,6 +461,103 @@ def test_a_solid_invalid_in_memory_that_reads_back_valid_is_returned_healed(monk
     assert not kept.step_healed and kept.step_valid is True
 
 
+def _plant_stubborn_face(monkeypatch, brep) -> None:
+    """Plant BRepCheck's verdict in ``brep`` (the package module): the patch holding mesh
+    face 0 is "invalid" while it has more than one triangle."""
+    state: dict = {}
+    real_build = brep.build_solid
+
+    def spy_build(seg, geo, **kw):
+        state["seg"] = seg
+        return real_build(seg, geo, **kw)
+
+    def stubborn(built):
+        labels = state["seg"].labels
+        return [int(labels[0])] if (labels == labels[0]).sum() > 1 else []
+
+    monkeypatch.setattr(brep, "build_solid", spy_build)
+    monkeypatch.setattr(brep, "_invalid_faces", stubborn)
+
+
+def test_a_face_that_stays_invalid_after_the_repairs_becomes_facets(monkeypatch):
+    """Once ``repair_rounds`` are used up, a face BRepCheck still rejects becomes its triangles,
+    each a plane face (``facet_repairs``); without that last resort the solid stays invalid in
+    memory and only the STEP reader's healing makes it valid. BRepCheck's verdict is planted:
+    the patch holding mesh face 0 is "invalid" while it has more than one triangle."""
+    import sys
+
+    brep = sys.modules["paramcad.brep"]
+    v, f = _icosphere(4)
+    _plant_stubborn_face(monkeypatch, brep)
+    config = dataclasses.replace(SMALL, repair_rounds=1, step_check=False)
+    r = fit_brep(v, f, config)
+    labels = r.segmentation.labels
+    assert (labels == labels[0]).sum() == 1 and r.kinds[labels[0]] == "plane"  # face 0 is a facet now
+    assert r.report.n_facets >= 4 and r.report.valid and not r.report.step_healed
+    assert r.report.hausdorff < 0.5 and abs(r.report.volume_error) < 0.005
+    kept = fit_brep(v, f, dataclasses.replace(config, facet_repairs=0))
+    labels = kept.segmentation.labels
+    assert (labels == labels[0]).sum() > 1 and kept.report.n_facets < r.report.n_facets  # the "invalid" face stays
+    with pytest.raises(ValueError, match="facet_repairs"):
+        dataclasses.replace(SMALL, facet_repairs=-1)
+
+
+def test_a_repair_that_changes_nothing_is_not_repeated(monkeypatch):
+    """A repair round that leaves the invalid face on the same triangles is not repeated
+    ``repair_rounds`` times: the next build finds the same face and its triangles become
+    facets at once. The repair is planted as a no-op (a copy of the segmentation)."""
+    import sys
+
+    brep = sys.modules["paramcad.brep"]
+    v, f = _icosphere(4)
+    calls: list[bool] = []
+    real_refine = brep._refine
+    _plant_stubborn_face(monkeypatch, brep)
+
+    def no_op_repair(topo, seg, patches, config, split_analytic=False, **kw):
+        calls.append(bool(kw.get("lock")))
+        return dataclasses.replace(seg) if kw.get("lock") else real_refine(topo, seg, patches, config, split_analytic, **kw)
+
+    monkeypatch.setattr(brep, "_refine", no_op_repair)
+    r = fit_brep(v, f, dataclasses.replace(SMALL, step_check=False, facet_max_share=0.05))  # the patch: 2.9 %
+    assert calls.count(True) == 1 < SMALL.repair_rounds  # one repair, then the facets
+    labels = r.segmentation.labels
+    assert (labels == labels[0]).sum() == 1 and r.kinds[labels[0]] == "plane"
+
+
+
+def test_a_read_back_repair_that_changes_nothing_is_not_repeated(monkeypatch):
+    """The same rule for faces that break read back from STEP: the repair (planted as a no-op)
+    runs once, then the broken face's triangles become facets, not ``repair_rounds`` repeats of
+    the same solid. The reader's verdict is planted: the face at mesh face 0 always breaks."""
+    import sys
+
+    from paramcad.brep.roundtrip import RoundTrip
+
+    brep = sys.modules["paramcad.brep"]
+    v, f = _icosphere(4)
+    spot = v[f[0]].mean(axis=0)
+    calls: list[bool] = []
+    faceted: list[np.ndarray] = []
+    real_refine, real_facets = brep._refine, brep.facet_faces
+
+    def no_op_repair(topo, seg, patches, config, split_analytic=False, **kw):
+        calls.append(bool(kw.get("lock")))
+        return dataclasses.replace(seg) if kw.get("lock") else real_refine(topo, seg, patches, config, split_analytic, **kw)
+
+    def spy_facets(topo, seg, tri, *args):
+        faceted.append(np.asarray(tri))
+        return real_facets(topo, seg, tri, *args)
+
+    monkeypatch.setattr(brep, "_refine", no_op_repair)
+    monkeypatch.setattr(brep, "facet_faces", spy_facets)
+    monkeypatch.setattr(brep, "step_round_trip", lambda solid: RoundTrip(False, None, spot[None]))
+    r = fit_brep(v, f, dataclasses.replace(SMALL, facet_max_share=0.05))
+    assert len(faceted) == 1 and 0 in faceted[0] and len(faceted[0]) > 1  # the patch at face 0, as facets
+    # one repair of the patch, one of the facet that breaks in its place, each found stuck after
+    assert calls.count(True) == 2 < SMALL.repair_rounds
+    assert r.report.step_valid is False and not r.report.met
+
 def test_solid_with_an_internal_void_gets_two_shells():
     pytest.importorskip("gmsh")
     import build123d as bd

@@ -18,7 +18,9 @@ Pipeline of :func:`fit_brep` (details in the modules and ``docs/brep.md``):
                 into free-form) and refitted, at most ``max_rounds`` times
                 (and at most ``repair_rounds`` more to split invalid faces, or
                 merge into a neighbour those too small to split or lying
-                mostly on faces an earlier repair touched),
+                mostly on faces an earlier repair touched; then, at most
+                ``facet_repairs`` times, faces still invalid become their
+                triangles, each an exact plane),
                 and only while each round lowers the worst patch bound (or the
                 count of patches over it), and each check the Hausdorff
                 distance, by 5 %; then faces still over it (small ones, at most
@@ -156,8 +158,9 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     round_trip: tuple[BuiltSolid, RoundTrip] | None = None  # the last solid sent through STEP, and what came back
     scaled: list[np.ndarray] = []  # the scale-averaged face normals, once (for every refinement)
     faceted = np.zeros(len(f), dtype=bool)  # mesh faces the facet fallback made plane faces of their own
-    facet_rounds = 0
+    facet_rounds = facet_repairs = 0
     late_edge_rounds = 0  # edge rounds after max_rounds
+    last_bad_tri = np.zeros(0, dtype=np.int64)  # mesh faces of the last build's invalid faces
     facet_base: Segmentation | None = None  # the segmentation the last facet step started from
 
     def too_small(patches: np.ndarray) -> np.ndarray:
@@ -218,6 +221,57 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
             repaired[np.isin(new.labels, np.unique(new.labels[np.isin(seg.labels, merge)]))] = True  # hosts
         return new
 
+    def faceted_repair(bad: np.ndarray) -> tuple[Segmentation, dict[int, int]] | None:
+        """The last resort for the patches ``bad`` of ``seg`` that stay invalid once the repair rounds
+        are used up (or the last left them on the same triangles): their triangles become plane faces
+        of their own (``facet_repairs`` times at most, the smallest patches first, within
+        ``facet_max_share`` of the area); None when none fits."""
+        nonlocal rounds, repairs, facet_repairs
+        if facet_repairs >= config.facet_repairs:
+            return None
+        faces_of = seg.patch_faces()
+        room = config.facet_max_share * topo.areas.sum() - topo.areas[faceted].sum()
+        done = facet_mask(seg, faceted)  # a facet already is its triangle's plane
+        take = []
+        for p in sorted((int(q) for q in bad), key=lambda q: len(faces_of[q])):
+            area = float(topo.areas[faces_of[p]].sum())
+            if not done[p] and area <= room:
+                room -= area
+                take.append(faces_of[p])
+        if not take:
+            log.info("round %d: the invalid faces stay (no room for their triangles as facets)", rounds)
+            return None
+        tri = np.concatenate(take)
+        faceted[tri] = True
+        new = facet_faces(topo, seg, tri, config, scaled[0] if scaled else None)
+        rounds, repairs, facet_repairs = rounds + 1, repairs + 1, facet_repairs + 1
+        facets = facet_mask(new, faceted)
+        log.info("round %d: the repairs are used up or change nothing: %d invalid faces made %d plane faces, one a triangle",
+                 rounds, len(take), len(tri))
+        return new, {b: 2 for b, bd in enumerate(new.borders) if facets[bd.left] or facets[bd.right]}
+
+    def repair(bad: np.ndarray, why: str) -> bool:
+        """Replace ``seg`` by the repair of its patches ``bad`` (faces BRepCheck rejects, in memory or
+        read back from STEP): a repair round while one is left, then their triangles as facets;
+        False when neither applies. A repair that left the invalid faces on the same triangles is
+        not repeated: their triangles become facets at once (2,048-point hub cap 4000: one
+        15-triangle face invalid for 5 repair rounds of ~45 s that changed nothing)."""
+        nonlocal seg, levels, worst_prev, n_over_prev, last_bad_tri
+        bad_tri = np.flatnonzero(np.isin(seg.labels, bad))
+        stuck = np.array_equal(bad_tri, last_bad_tri)
+        last_bad_tri = bad_tri
+        if stuck:
+            log.info("round %d: the last repair left the %s faces on the same %d triangles", rounds, why, len(bad_tri))
+        new = None if stuck else repaired_segmentation(bad, why)
+        if new is not None:
+            seg, levels = new, {}
+            return True
+        last = faceted_repair(bad)
+        if last is None:
+            return False
+        (seg, levels), worst_prev, n_over_prev = last, 0.0, 0  # no split before the check
+        return True
+
     while True:
         t = time.perf_counter()
         geo = fit_geometry(topo, seg, config, edge_levels=levels, cache=surface_cache)
@@ -240,11 +294,8 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         built = build_solid(seg, geo, cache=surface_cache)
         bad_faces = _invalid_faces(built)
         sec["assemble"] += time.perf_counter() - t
-        if bad_faces:
-            new = repaired_segmentation(np.array(bad_faces), "invalid")
-            if new is not None:
-                seg, levels = new, {}
-                continue
+        if bad_faces and repair(np.array(bad_faces), "invalid"):
+            continue
         t = time.perf_counter()
         d_m2b, per_m2b, n_exact = mesh_to_brep(topo, seg, geo, built.surfaces, tol, cache=surface_cache)
         d_m2b, per_m2b, _ = mesh_to_faces(topo, seg, built.faces, d_m2b, tol)
@@ -322,9 +373,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                 best = ((best[0][0], False) + best[0][2:],) + best[1:]
                 if best[0][0] and len(rt.broken_centroids):
                     seg = best[1]
-                    new = repaired_segmentation(patches_at(rt.broken_centroids, topo, seg.labels), "read-back invalid")
-                    if new is not None:
-                        seg, levels = new, {}
+                    if repair(patches_at(rt.broken_centroids, topo, seg.labels), "read-back invalid"):
                         continue
                 elif best[0][0]:  # a repair round that splits nothing repeats the same solid (a radome: 6 x 90 s)
                     log.info("round %d: nothing in the read-back solid points at a patch: no repair round", rounds)

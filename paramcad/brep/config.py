@@ -107,6 +107,12 @@ class BRepConfig:
         furthest over the tolerance first): a fallback for the few faces that no split
         fits, not a way to return the mesh as the B-Rep (an icosphere of 320 triangles,
         unlimited: 320 facets, Hausdorff 0).
+    facet_repairs : once ``repair_rounds`` are used up, or as soon as a repair left the invalid
+        faces on the same triangles, faces BRepCheck still rejects (in memory or read back
+        from STEP) become their triangles, each an exact plane face (a
+        triangle face is always valid), at most this many times and within
+        ``facet_max_share`` of the area. A 2,048-point device shell (seed 4001) ended with one
+        invalid face after its repairs had merged the region from 11 to 55 triangles.
     seed : RANSAC seed (the result is deterministic for a given seed).
     """
 
@@ -149,6 +155,7 @@ class BRepConfig:
     facet_max_faces: int = 64
     facet_partial: bool = True
     facet_max_share: float = 0.02
+    facet_repairs: int = 2
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -176,7 +183,7 @@ class BRepConfig:
         if not (0 < self.primitive_angle_deg < 90 and 0 < self.max_patch_normal_deg < 90):
             raise ValueError("BRepConfig: angles must lie in (0, 90) degrees")
         for name in ("max_rounds", "edge_rounds", "lloyd_iterations", "min_patch_faces", "check_samples", "spread_rounds",
-                     "peel_round", "repair_rounds", "facet_rounds", "facet_max_faces"):
+                     "peel_round", "repair_rounds", "facet_rounds", "facet_max_faces", "facet_repairs"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"BRepConfig.{name} must be >= 0")
 
