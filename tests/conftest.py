@@ -25,3 +25,15 @@ def small_dataset(tmp_path_factory):
     manifest = build_dataset(out, BuildConfig(per_category=2, points=256, dense_points=1024, seed=7),
                              workers=1, progress=False)
     return out, manifest
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch intra-op thread for the test (restored after): the small batched ops of the
+    generator and of g(.) ran 5-15x slower with two threads on a shared 2-core machine."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

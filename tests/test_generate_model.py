@@ -22,12 +22,7 @@ TINY = DenoiserConfig(width=32, latent_width=32, n_latents=8, latent_layers=2, l
                       cond_hidden=32, cond_heads=4, cond_head_dim=8, time_dim=32)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _randomise(model, seed=0):

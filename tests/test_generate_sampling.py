@@ -28,12 +28,7 @@ TINY = DenoiserConfig(width=32, latent_width=32, n_latents=8, latent_layers=2, l
 SCALE = 100.0
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def toy_measure(p):
@@ -330,6 +325,37 @@ def test_correction_with_the_real_measurement():
     off = sample(GaussianEps(s), s, c, correction=False, measure_fn=measure_cloud, **kw)
     on = sample(GaussianEps(s), s, c, correction=True, **kw)  # measure_fn defaults to measure_cloud
     assert float(on.l_cons[0]) < 0.9 * float(off.l_cons[0])
+
+
+def test_plane_refresh_tracks_the_plane_of_the_real_measurement_only():
+    """plane_refresh=1 searches the plane at every step: the same samples as without tracking; a
+    longer refresh corrects with the tracked plane (another sample, which the correction still
+    steers: measured L_cons 0.300 uncorrected, 0.219 searched, 0.222 tracked), and it cannot
+    apply to a custom g."""
+    from paramcad.measure.cloud import measure_cloud
+
+    s = DDIMScheduler()
+    raw = np.full((1, 6), np.nan)
+    raw[0, [0, 3]] = [250.0, 0.9]
+    c = Condition.from_raw(raw)
+    x_T = torch.randn(1, 256, 3, generator=torch.Generator().manual_seed(0))
+    kw = dict(n_points=256, steps=10, coord_scale_mm=SCALE, x_T=x_T, correction_steps=6, eta_correction=1e-1,
+              measure_fn=measure_cloud)
+    off = sample(GaussianEps(s), s, c, correction=False, **kw)
+    full = sample(GaussianEps(s), s, c, **kw)
+    every = sample(GaussianEps(s), s, c, plane_refresh=1, **kw)
+    tracked = sample(GaussianEps(s), s, c, plane_refresh=5, **kw)
+    assert torch.equal(full.points_mm, every.points_mm)
+    assert not torch.equal(full.points_mm, tracked.points_mm)
+    assert float(tracked.l_cons[0]) < 0.8 * float(off.l_cons[0])
+    # the result's L_cons is always the full g
+    with torch.no_grad():
+        want = consistency_loss(tracked.points_mm, c, measure_cloud)
+    assert torch.allclose(tracked.l_cons, want)
+    with pytest.raises(SamplingError, match="plane_refresh"):
+        sample(GaussianEps(s), s, c, plane_refresh=0, **kw)
+    with pytest.raises(SamplingError, match="custom measure_fn"):
+        sample(GaussianEps(s), s, c, **{**kw, "measure_fn": toy_measure, "plane_refresh": 5})
 
 
 def test_correction_trust_region_caps_each_point_move():

@@ -14,12 +14,7 @@ from paramcad.errors import ParamCadError
 from paramcad.generate.schedulers import DDIMScheduler, DDPMScheduler, SchedulerError, scheduler_from_dict
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def slow_alphas_cumprod(T=1000, b0=1e-4, b1=0.02):

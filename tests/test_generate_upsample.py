@@ -16,12 +16,7 @@ R = 50.0
 BOX = np.array([120.0, 60.0, 8.0])  # the housing of dependencies.md's Chamfer floor
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def sphere(n, seed):

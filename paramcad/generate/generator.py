@@ -58,6 +58,10 @@ validation parts at 200 DDIM steps the box lowered the Chamfer distance to the p
 23.2 -> 15.9 mm and |g - c| length 105 -> 10 mm, volume 207 -> 162 cm^3 (docs/generate.md,
 "The length box")."""
 
+PLANE_REFRESH: int | None = None
+"""Formula 10's g tracks its mirror plane between reverse steps and searches it in full every
+this many steps (``sampling.sample``'s ``plane_refresh``; None: every step, the paper's g)."""
+
 STRONG_CORRECTION: Mapping[str, Any] = MappingProxyType({
     "eta_correction": 0.1,
     "correction_weights": (1.0, 0.1, 1.0, 1.0, 1.0, 1.0),
@@ -183,6 +187,7 @@ def generate(
     condition_t_max: int | None = CONDITION_T_MAX,
     length_box: float | None = LENGTH_BOX_MARGIN,
     correction_weights: Sequence[float] | None = None,
+    plane_refresh: int | None = PLANE_REFRESH,
 ) -> Generation:
     """Generate ``n`` point clouds (mm) of the part ``spec`` asks for.
 
@@ -226,7 +231,7 @@ def generate(
                  batch_size=None if cond is not None else n, generator=torch.Generator().manual_seed(seed),
                  measure_fn=measure_cloud, num_threads=num_threads, clip_x0=clip_x0,
                  correction_max_step=correction_max_step, eta=ddim_eta, condition_t_max=condition_t_max,
-                 length_box=length_box, correction_weights=correction_weights)
+                 length_box=length_box, correction_weights=correction_weights, plane_refresh=plane_refresh)
     base = out.points_mm.detach()
     with torch.no_grad():
         measured = measure_cloud(base.double()).numpy()
@@ -246,5 +251,6 @@ def generate(
                  "eta_correction": eta_correction, "correction_steps": correction_steps,
                  "correction_max_step": correction_max_step, "ddim_eta": ddim_eta, "clip_x0": clip_x0,
                  "condition_t_max": condition_t_max, "length_box": length_box,
-                 "correction_weights": None if correction_weights is None else [float(w) for w in correction_weights]},
+                 "correction_weights": None if correction_weights is None else [float(w) for w in correction_weights],
+                 "plane_refresh": plane_refresh},
     )

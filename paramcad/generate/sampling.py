@@ -259,6 +259,7 @@ def sample(
     condition_t_max: int | None = None,
     length_box: float | None = None,
     correction_weights: Sequence[float] | None = None,
+    plane_refresh: int | None = None,
 ) -> SampleOutput:
     """Generate point clouds for ``cond`` (B requests) by DDIM with guidance and Formula 10.
 
@@ -297,6 +298,10 @@ def sample(
     correction_weights : (6,) weights w_k >= 0 of the normalised residuals in Formula 10's
         L_cons, PARAMETER_NAMES order (``consistency_loss``); None: all 1 (Formula 8, the
         paper). ``l_cons`` of the result stays the unweighted Formula 8.
+    plane_refresh : g's mirror plane is tracked from one reverse step to the next and searched
+        in full every ``plane_refresh`` steps (``measure.cloud.TrackedMeasure``; ours, for speed);
+        None: the full search at every step (the paper's g). Only for the default g
+        (``measure_fn`` None or ``measure_cloud``); ``l_cons`` of the result is always the full g.
     num_threads : torch CPU threads for this call (restored after); None keeps
         the current setting (on a loaded 2-core machine 1 was often faster than 2).
     ``l_cons`` of the result is computed when a measurement was used (correction
@@ -311,7 +316,7 @@ def sample(
             return sample(model, scheduler, cond, n_points, steps, guidance_scale, eta_correction, correction,
                           generator, measure_fn, correction_grad, batch_size, x_T, eta, return_trace,
                           coord_scale_mm, correction_steps, None, clip_x0, correction_max_step, condition_t_max,
-                          length_box, correction_weights)
+                          length_box, correction_weights, plane_refresh)
         finally:
             torch.set_num_threads(before)
     _check_common(model, scheduler, cond, guidance_scale)
@@ -323,6 +328,9 @@ def sample(
             correction_max_step, (int, float)) or not correction_max_step > 0):
         raise SamplingError(f"correction_max_step must be a positive number or None, got {correction_max_step!r}")
     weights = check_correction_weights(correction_weights)
+    if plane_refresh is not None and (isinstance(plane_refresh, bool) or not isinstance(plane_refresh, int)
+                                      or plane_refresh < 1):
+        raise SamplingError(f"plane_refresh must be None or an int >= 1, got {plane_refresh!r}")
     B = cond.batch_size if cond is not None else (1 if batch_size is None else batch_size)
     if cond is not None and batch_size is not None and batch_size != B:
         raise SamplingError(f"batch_size {batch_size} does not match the condition batch {B}")
@@ -354,6 +362,14 @@ def sample(
     if mfn is None and has_params and (do_correct or return_trace):
         mfn = default_measure_fn()
     want_trace = has_params and mfn is not None and (do_correct or return_trace)
+    step_fn = mfn  # g inside the loop
+    if plane_refresh is not None and want_trace:
+        from paramcad.measure.cloud import TrackedMeasure, measure_cloud  # type: ignore[import-not-found]
+
+        if mfn is not measure_cloud:
+            raise SamplingError("plane_refresh tracks the mirror plane of the default g (measure_cloud); "
+                                "it does not apply to a custom measure_fn")
+        step_fn = TrackedMeasure(refresh=plane_refresh)
 
     scheduler.set_timesteps(steps)
     n_steps = len(scheduler.timesteps)
@@ -378,17 +394,17 @@ def sample(
             if not want_trace:
                 x = x_prev
                 continue
-            assert cond is not None and mfn is not None
+            assert cond is not None and step_fn is not None
             # 3. Formula 10.
             if not do_correct or i < first_corrected:
                 if return_trace:
                     with torch.no_grad():
-                        trace.append(consistency_loss(x0_hat * scale, cond, mfn, weights).detach())
+                        trace.append(consistency_loss(x0_hat * scale, cond, step_fn, weights).detach())
                 x = x_prev
                 continue
             if correction_grad == "x0":
                 x0 = x0_hat.detach().requires_grad_(True)
-                loss = consistency_loss(x0 * scale, cond, mfn, weights)
+                loss = consistency_loss(x0 * scale, cond, step_fn, weights)
                 (grad,) = torch.autograd.grad(loss.sum(), x0, allow_unused=True)
                 factor = scheduler.alpha_bar(t_prev) ** 0.5
             else:
@@ -398,7 +414,7 @@ def sample(
                                                t_prev, xp)
                 else:
                     x0p = xp
-                loss = consistency_loss(x0p * scale, cond, mfn, weights)
+                loss = consistency_loss(x0p * scale, cond, step_fn, weights)
                 (grad,) = torch.autograd.grad(loss.sum(), xp, allow_unused=True)
                 factor = 1.0
             trace.append(loss.detach())

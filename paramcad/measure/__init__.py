@@ -4,7 +4,8 @@ Three representations, one definition each:
 - ``measure_solid``: B-Rep solid (build123d / OCP), exact kernel quantities;
 - ``measure_mesh``: closed triangle mesh (numpy);
 - ``measure_cloud``: bare point cloud, differentiable torch (used as a loss);
-  ``measure_points`` is its numpy wrapper returning a Measurement.
+  ``measure_points`` is its numpy wrapper returning a Measurement, ``TrackedMeasure``
+  the same g over the successive clouds of one sampling run (mirror plane tracked).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from paramcad.measure.definitions import DEFAULT_MEASURE_CONFIG, MeasureConfig, 
 
 if TYPE_CHECKING:  # the real imports are lazy (below)
     from paramcad.measure.brep import measure_solid
-    from paramcad.measure.cloud import measure_cloud, measure_points
+    from paramcad.measure.cloud import TrackedMeasure, measure_cloud, measure_points
     from paramcad.measure.mesh import measure_mesh
 
 __all__ = [
@@ -26,6 +27,7 @@ __all__ = [
     "measure_mesh",
     "measure_cloud",
     "measure_points",
+    "TrackedMeasure",
 ]
 
 
@@ -39,7 +41,7 @@ def __getattr__(name: str) -> Any:
         from paramcad.measure.mesh import measure_mesh
 
         return measure_mesh
-    if name in ("measure_cloud", "measure_points"):
+    if name in ("measure_cloud", "measure_points", "TrackedMeasure"):
         from paramcad.measure import cloud
 
         return getattr(cloud, name)

@@ -39,11 +39,11 @@ import torch
 
 from paramcad.errors import PointCloudError
 from paramcad.measure.cloud_sheet import _band_mean, _crease_corrected, _sg, _tangent_basis, cloud_fields
-from paramcad.measure.cloud_symmetry import _symmetry
+from paramcad.measure.cloud_symmetry import _symmetry, _tracked_symmetry
 from paramcad.measure.definitions import DEFAULT_MEASURE_CONFIG, MeasureConfig, Measurement
 from paramcad.measure.mesh import mirror_plane_normals, resolve_degenerate_axes
 
-__all__ = ["measure_cloud", "measure_points", "cloud_fields"]
+__all__ = ["measure_cloud", "measure_points", "cloud_fields", "TrackedMeasure"]
 
 
 # ---------------------------------------------------------------------------
@@ -166,8 +166,12 @@ def _volume(
 
 
 def _measure_one(
-    x: torch.Tensor, config: MeasureConfig, normals: torch.Tensor | None
+    x: torch.Tensor, config: MeasureConfig, normals: torch.Tensor | None,
+    plane: tuple[torch.Tensor, float, torch.Tensor] | None = None, track_iters: int = 3,
 ) -> tuple[torch.Tensor, dict[str, Any]]:
+    """g of one cloud (6,) and its by-products; ``plane`` (normal (3,), offset from the centroid,
+    mm, normal in the principal frame (3,); an earlier call's ``extra["best_plane"]``): score
+    that mirror plane only (``_tracked_symmetry``) instead of the candidate search."""
     f = cloud_fields(x, config)
     c, axes, proj, cands = _principal(x, config, f)
     extents = proj.max(dim=0).values - proj.min(dim=0).values
@@ -193,10 +197,16 @@ def _measure_one(
     # local thickness
     tau_eff = torch.minimum(tau_s, config.cloud_crease_cap * _sg(local, config))
     vol, area = _volume(x, f, tau_eff, normals, config)
-    scores, planes = _symmetry(x, c, cands, f, config)
+    if plane is None:
+        scores, planes, offsets = _symmetry(x, c, cands, f, config)
+    else:
+        scores, planes, offsets = _tracked_symmetry(x, c, axes, plane, f, config, track_iters)
+    best = int(torch.argmax(scores.detach()))
     sym = scores.max()
     out = torch.stack([extents[0], curv, thickness, sym, vol / 1000.0, local])
-    extra = {"extents": extents, "centroid": c, "axes": axes, "scores": scores, "planes": planes, "area": area}
+    extra = {"extents": extents, "centroid": c, "axes": axes, "scores": scores, "planes": planes, "area": area,
+             "best_plane": (planes[best].detach().clone(), float(offsets[best] - c.detach() @ planes[best].detach()),
+                            axes.detach() @ planes[best].detach())}
     return out, extra
 
 
@@ -241,6 +251,53 @@ def measure_cloud(
         outs.append(out)
     res = torch.stack(outs).to(pts.dtype)
     return res if batched else res[0]
+
+
+class TrackedMeasure:
+    """g(.) over a sequence of nearby clouds -- the x0_hat of successive reverse steps of one
+    sampling run -- with the mirror plane tracked from call to call (ours).
+
+    Every ``refresh``-th call (the first included) is ``measure_cloud`` unchanged: the full
+    search over the candidate planes. The calls in between score only the best plane of the
+    previous call, moved to the new centroid and refined by ``track_iters`` Gauss-Newton steps
+    (``cloud_symmetry._tracked_symmetry``): the mirror search is ~45 % of ``measure_cloud``'s
+    cost at 2,048 points. Under ``cloud_straight_through`` the plane carries no gradient
+    either way, so a call returns the same values and gradient as ``measure_cloud`` whenever the
+    tracked plane is the one the search would pick. Length, curvature, thickness, volume and
+    local thickness are always computed in full.
+
+    refresh : full search every this many calls (1: always, i.e. ``measure_cloud``).
+    track_iters : Gauss-Newton steps of the tracked plane (>= 1).
+    A batch of another size than the last call's starts over with a full search.
+    """
+
+    def __init__(self, config: MeasureConfig = DEFAULT_MEASURE_CONFIG, refresh: int = 10,
+                 track_iters: int = 3) -> None:
+        for name, v in (("refresh", refresh), ("track_iters", track_iters)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise PointCloudError(f"TrackedMeasure: {name} must be an int >= 1, got {v!r}")
+        self.config = config
+        self.refresh = refresh
+        self.track_iters = track_iters
+        self.calls = 0
+        self._planes: list[tuple[torch.Tensor, float, torch.Tensor]] | None = None
+
+    def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3) or (N, 3) mm -> (B, 6) or (6,), as ``measure_cloud``."""
+        pts = _check_cloud(points, self.config)
+        batched = pts.ndim == 3
+        xb = pts if batched else pts[None]
+        full = self.calls % self.refresh == 0 or self._planes is None or len(self._planes) != xb.shape[0]
+        outs, planes = [], []
+        for b in range(xb.shape[0]):
+            plane = None if full else self._planes[b]  # type: ignore[index]
+            out, extra = _measure_one(xb[b].to(torch.float64), self.config, None, plane, self.track_iters)
+            outs.append(out)
+            planes.append(extra["best_plane"])
+        self._planes = planes
+        self.calls += 1
+        res = torch.stack(outs).to(pts.dtype)
+        return res if batched else res[0]
 
 
 def measure_points(

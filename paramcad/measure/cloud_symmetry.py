@@ -66,14 +66,16 @@ def _mirror_dist2(
 
 
 def _refine_plane(
-    x: torch.Tensor, nrm: torch.Tensor, off: torch.Tensor, f: dict[str, Any], config: MeasureConfig
+    x: torch.Tensor, nrm: torch.Tensor, off: torch.Tensor, f: dict[str, Any], config: MeasureConfig,
+    iters: int | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, float]:
     """Gauss-Newton refinement of a mirror plane, see docs/parameters.md.
 
     Minimises sum_i w_i (m_j . (R(x_i) - q_j))^2 over the plane, m_j the normal of
     the matched neighbour, with robust weights exp(-d^2 / b^2) and a bandwidth
-    b shrinking from 4 h to h. Returns the plane's normal (3,), offset () and its
-    point-to-plane mirror score on the subsample at the last step (a float).
+    b shrinking from 4 h to h over ``iters`` steps (default ``symmetry_refine_iters``).
+    Returns the plane's normal (3,), offset () and its point-to-plane mirror score
+    on the subsample at the last step (a float).
     """
     st = config.cloud_straight_through
     xall = x.detach() if st else x
@@ -85,7 +87,7 @@ def _refine_plane(
     e3 = f["sheet"][3]
     n_, d_ = (nrm.detach().clone(), off.detach().clone()) if st else (nrm, off)
     h = config.symmetry_bandwidth
-    iters = config.symmetry_refine_iters
+    iters = config.symmetry_refine_iters if iters is None else iters
     ex, ey = torch.tensor([1.0, 0.0, 0.0], dtype=x.dtype), torch.tensor([0.0, 1.0, 0.0], dtype=x.dtype)
     with torch.set_grad_enabled(not st and torch.is_grad_enabled()):
         for it in range(iters):
@@ -116,9 +118,10 @@ def _refine_plane(
 
 def _symmetry(
     x: torch.Tensor, c: torch.Tensor, cands: torch.Tensor, f: dict[str, Any], config: MeasureConfig
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Mirror scores (M,) of the refined candidate planes through the centroid
-    (normals ``cands`` (M, 3), see ``mirror_plane_normals``) and their normals (M, 3).
+    (normals ``cands`` (M, 3), see ``mirror_plane_normals``), their normals (M, 3)
+    and offsets (M,), mm (the plane {y : n . y = offset}).
 
     A plane whose unrefined score (on the refinement subsample) is more than
     ``symmetry_prune`` below the best one cannot become the maximum: it keeps
@@ -139,6 +142,7 @@ def _symmetry(
         )
     scores: list[torch.Tensor | None] = [None] * m
     normals: list[torch.Tensor] = list(n0s)
+    offsets: list[torch.Tensor] = list(d0s)
     refined: dict[int, tuple[torch.Tensor, torch.Tensor, float]] = {}
     for i in range(m):
         if config.symmetry_refine_iters and float(rough[i]) < float(rough.max()) - config.symmetry_prune:
@@ -150,12 +154,48 @@ def _symmetry(
             refined[i] = (n0s[i], d0s[i], 1.0)
     best_sub = max(r[2] for r in refined.values())
     for i, (n_, d_, sub_score) in refined.items():
-        normals[i] = n_
+        normals[i], offsets[i] = n_, d_
         if sub_score < best_sub - config.symmetry_prune_refined:  # cannot win: not rescored
             scores[i] = torch.tensor(sub_score, dtype=x.dtype)
             continue
         d2, _, _ = _mirror_dist2(x, n_, d_, f, config)
         scores[i] = torch.exp(-d2 / h**2).mean()
-    return torch.stack([sc for sc in scores if sc is not None]), torch.stack(normals)
+    return (torch.stack([sc for sc in scores if sc is not None]), torch.stack(normals),
+            torch.stack([torch.as_tensor(d, dtype=x.dtype) for d in offsets]))
 
 
+def _tracked_symmetry(
+    x: torch.Tensor, c: torch.Tensor, axes: torch.Tensor, plane: tuple[torch.Tensor, float, torch.Tensor],
+    f: dict[str, Any], config: MeasureConfig, iters: int,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The mirror score of one plane carried over from a nearby cloud (the previous reverse step
+    of a sampling run), as ``_symmetry`` returns it for M = 1.
+
+    ``plane`` = (normal (3,), offset from the centroid along it, mm, the normal in that cloud's
+    principal frame (3,)). Two starts through this cloud's centroid ``c``: the normal as it was,
+    and the same normal in this cloud's principal frame ``axes`` (3, 3) (it follows a rotation
+    of the part, which the Gauss-Newton steps undo slowly on a plate: the in-plane residuals
+    hardly see a turn about the plate's normal); the one with the higher unrefined score on the
+    refinement subsample is refined by ``iters`` Gauss-Newton steps (bandwidth 4 h -> h) and
+    scored on all points. No candidate search: about a fifth of ``_symmetry``'s cost.
+    """
+    h = config.symmetry_bandwidth
+    n_world = plane[0].to(x.dtype)
+    n_frame = plane[2].to(x.dtype) @ axes.detach()
+    starts = [n_world]
+    if float(torch.abs(n_world @ n_frame)) < 1.0 - 1e-6:
+        starts.append(n_frame / n_frame.norm())
+    stride = max(1, x.shape[0] // config.cloud_refine_points)
+    sub = x.detach()[::stride]
+    if len(starts) > 1:
+        with torch.no_grad():
+            rough = [float(torch.exp(-_mirror_dist2(sub, n, c.detach() @ n + plane[1], f, config, k=4,
+                                                    skin=False)[0] / h**2).mean()) for n in starts]
+        starts = [starts[int(np.argmax(rough))]]
+    n0 = _sg(starts[0], config)
+    d0 = c @ n0 + plane[1]
+    if config.cloud_straight_through:
+        d0 = d0.detach()
+    n_, d_, _ = _refine_plane(x, n0, d0, f, config, iters=iters)
+    d2, _, _ = _mirror_dist2(x, n_, d_, f, config)
+    return torch.exp(-d2 / h**2).mean()[None], n_[None], torch.as_tensor(d_, dtype=x.dtype)[None]
