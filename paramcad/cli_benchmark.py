@@ -9,7 +9,7 @@ __all__ = ["register", "BENCHMARK_MODULES"]
 
 # Each module has ``register(subparsers)`` adding one ``paramcad benchmark <topic>``.
 BENCHMARK_MODULES: tuple[str, ...] = ("paramcad.benchmarks.generate", "paramcad.benchmarks.semantics",
-                                     "paramcad.benchmarks.reconstruct")
+                                     "paramcad.benchmarks.reconstruct", "paramcad.benchmarks.reconstruct_combine")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
