@@ -83,6 +83,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         "condition_t_max": None if args.condition_t_max < 0 else args.condition_t_max}
     if args.length_box is not None:
         sampler["length_box"] = None if args.length_box == 0 else args.length_box
+    if args.plane_refresh is not None:
+        sampler["plane_refresh"] = None if args.plane_refresh == 0 else args.plane_refresh
     eta, weights = args.eta, args.correction_weights
     if args.strong_correction:
         eta = STRONG_CORRECTION["eta_correction"] if eta is None else eta
@@ -173,6 +175,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--length-box", type=float, metavar="M",
                    help="with --length L, hold x0_hat inside the cube of side M x L at every step (default: "
                         "paramcad.generate.generator.LENGTH_BOX_MARGIN, 1.05); 0: no box (the paper)")
+    s.add_argument("--plane-refresh", type=int, metavar="K",
+                   help="Formula 10's g tracks its mirror plane between steps and searches it in full every K "
+                        "steps (default: paramcad.generate.generator.PLANE_REFRESH, 10); 0: every step (the paper)")
     s.add_argument("--checkpoint", help="checkpoint folder (default: the shipped model)")
     s.add_argument("--threads", type=int)
     s.add_argument("--format", nargs="+", choices=("ply", "npz"), default=["ply", "npz"])

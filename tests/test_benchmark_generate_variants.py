@@ -38,3 +38,24 @@ def test_length_box_argument_values():
     for bad in ("-1", "0", "nan", "wide"):
         with pytest.raises(argparse.ArgumentTypeError, match="positive margin"):
             _box_arg(bad)
+
+
+def test_speed_table_has_a_row_for_the_tracked_mirror_plane():
+    """Session 22's record (no tracked rows yet) with one tracked-plane row added: the table shows it
+    beside the full-search row, and the old rows are read as full-search ones."""
+    import copy
+    import json
+    from pathlib import Path
+
+    from paramcad.benchmarks.generate import TRACKED_REFRESH, tables_markdown
+
+    rec = Path(__file__).resolve().parents[1] / "docs/records/generate/2026-12-24-s22-benchmark/results.json"
+    res = copy.deepcopy(json.loads(rec.read_text()))
+    res["speed"]["rows"].append({"steps": 200, "points": 2048, "correction": True, "threads": 1,
+                                 "plane_refresh": TRACKED_REFRESH, "seconds": 12.345})
+    text = tables_markdown(res)
+    full = next(r for r in res["speed"]["rows"] if r["steps"] == 200 and r["correction"] and r["threads"] == 1
+                and "plane_refresh" not in r)
+    assert f"| 1 | 200 | every step | – | {full['seconds']:.2f} | – | – | – |" in text
+    assert f"| 1 | 200 | every step, plane tracked ({TRACKED_REFRESH}) | – | 12.35 | – | – | – |" in text
+    assert "| 1 | 50 | every step, plane tracked" in text  # not measured there: dashes

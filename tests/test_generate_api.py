@@ -109,6 +109,11 @@ def test_cli_generate_writes_clouds_previews_and_json(tmp_path):
                  "-o", str(out)]) == 0
     sampler = json.loads((out / "generated.json").read_text())["sampler"]  # explicit flags win
     assert sampler["eta_correction"] == 0.01 and sampler["correction_weights"] == [0, 0, 1, 0, 0, 1]
+    assert sampler["plane_refresh"] == 10  # the default: g's mirror plane tracked, searched every 10 steps
+    for flag, want in (("0", None), ("3", 3)):
+        assert main(["generate", "--length", "180", "--steps", "2", "--correction-steps", "2", "--plane-refresh",
+                     flag, "--no-png", "--format", "npz", "-o", str(out)]) == 0
+        assert json.loads((out / "generated.json").read_text())["sampler"]["plane_refresh"] == want
     with pytest.raises(SystemExit):
         main(["generate", "--length", "180", "--correction-weights", "1,2", "-o", str(out)])
 

@@ -54,6 +54,7 @@ __all__ = ["register", "run_generate_benchmark", "compare_denoisers", "compare_m
 
 _SPEED_STEPS = (200, 50, 20)
 _SPEED_POINTS = (1000, 2048, 5000, 10000, 25000)
+TRACKED_REFRESH = 10  # plane_refresh of the speed table's tracked-plane row
 
 
 def _section(out: Path, name: str, fn: Callable[[], Any]) -> Any:
@@ -105,14 +106,17 @@ def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: 
             n: int | None = None, eta_correction: float = 1e-3, ddim_eta: float = 0.0,
             condition_t_max: int | None | str = "default", guidance_scale: float = 1.0,
             length_box: float | None | str = "default",
-            correction_weights: tuple[float, ...] | None = None) -> np.ndarray:
+            correction_weights: tuple[float, ...] | None = None,
+            plane_refresh: int | None | str = "default") -> np.ndarray:
     """(B, 2048, 3) mm samples for ``cond`` (or ``n`` unconditional ones), in batches; x0_hat
-    clamped, the condition interval and the length box as in ``generate`` ("default":
-    ``CONDITION_T_MAX``, ``LENGTH_BOX_MARGIN``); ``guidance_scale`` w of classifier-free
-    guidance (1: plain conditional); ``correction_weights`` those of Formula 10's terms (None: 1)."""
+    clamped, the condition interval, the length box and g's tracked mirror plane as in
+    ``generate`` ("default": ``CONDITION_T_MAX``, ``LENGTH_BOX_MARGIN``, ``PLANE_REFRESH``);
+    ``guidance_scale`` w of classifier-free guidance (1: plain conditional); ``correction_weights``
+    those of Formula 10's terms (None: 1)."""
     import torch
 
-    from paramcad.generate.generator import CLIP_X0, CONDITION_T_MAX, LENGTH_BOX_MARGIN, sampling_scheduler
+    from paramcad.generate.generator import (CLIP_X0, CONDITION_T_MAX, LENGTH_BOX_MARGIN, PLANE_REFRESH,
+                                             sampling_scheduler)
     from paramcad.generate.sampling import sample
     from paramcad.measure.cloud import measure_cloud
 
@@ -128,7 +132,8 @@ def _sample(ck: Any, cond: Any, steps: int, seed: int, correction: bool, batch: 
                    generator=torch.Generator().manual_seed(seed + i), clip_x0=CLIP_X0,
                    condition_t_max=CONDITION_T_MAX if condition_t_max == "default" else condition_t_max,
                    length_box=LENGTH_BOX_MARGIN if length_box == "default" else length_box,
-                   correction_weights=correction_weights)
+                   correction_weights=correction_weights,
+                   plane_refresh=PLANE_REFRESH if plane_refresh == "default" else plane_refresh)
         out.append(s.points_mm.detach().numpy().astype(np.float64))
     return np.concatenate(out)
 
@@ -211,7 +216,8 @@ def _semantic_consistency(parts: list[Any], clouds: dict[str, np.ndarray]) -> di
 
 def _speed(ck: Any, threads: tuple[int, ...] = (1, 2), repeats: int = 3) -> dict[str, Any]:
     """Seconds per shape (median of ``repeats``) for every step count x resolution, at 1 and 2 threads;
-    the every-step correction once per step count (it takes ~10x longer)."""
+    the every-step correction once per step count (it takes ~10x longer), with g's mirror plane
+    searched at every step and tracked (``plane_refresh=TRACKED_REFRESH``)."""
     import torch
 
     from paramcad.generate.generator import generate
@@ -232,10 +238,12 @@ def _speed(ck: Any, threads: tuple[int, ...] = (1, 2), repeats: int = 3) -> dict
                         ts.append(time.perf_counter() - t)
                     rows.append({"steps": steps, "points": pts, "correction": False, "threads": th,
                                  "seconds": float(np.median(ts)), "all": ts})
-                t = time.perf_counter()
-                generate(req, n=1, points=2048, steps=steps, correction=True, checkpoint=ck.path)
-                rows.append({"steps": steps, "points": 2048, "correction": True, "threads": th,
-                             "seconds": time.perf_counter() - t})
+                for refresh in (None, TRACKED_REFRESH):  # g's mirror plane searched every step / tracked
+                    t = time.perf_counter()
+                    generate(req, n=1, points=2048, steps=steps, correction=True, checkpoint=ck.path,
+                             plane_refresh=refresh)
+                    rows.append({"steps": steps, "points": 2048, "correction": True, "threads": th,
+                                 "plane_refresh": refresh, "seconds": time.perf_counter() - t})
     finally:
         torch.set_num_threads(before)
     return {"rows": rows, "threads": list(threads), "repeats": repeats}
@@ -366,9 +374,11 @@ def tables_markdown(res: dict[str, Any]) -> str:
     sp = res["speed"]["rows"]
     for th in res["speed"].get("threads", [1]):
         for steps in _SPEED_STEPS:
-            for corr, label in ((False, "off"), (True, "every step")):
+            for corr, refresh, label in ((False, None, "off"), (True, None, "every step"),
+                                         (True, TRACKED_REFRESH, f"every step, plane tracked ({TRACKED_REFRESH})")):
                 cells = [next((f"{r['seconds']:.2f}" for r in sp if r["steps"] == steps and r["points"] == p
-                               and r["correction"] == corr and r.get("threads", 1) == th), "–")
+                               and r["correction"] == corr and r.get("plane_refresh") == refresh
+                               and r.get("threads", 1) == th), "–")
                          for p in _SPEED_POINTS]
                 lines.append(f"| {th} | {steps} | {label} | " + " | ".join(cells) + " |")
     tr = res["training"]

@@ -30,7 +30,8 @@ from paramcad.generate.schedulers import DDIMScheduler
 from paramcad.generate.upsample import MAX_POINTS, MIN_POINTS, resample
 from paramcad.spec.params import PARAMETER_NAMES
 
-__all__ = ["Generation", "generate", "CLIP_X0", "CONDITION_T_MAX", "LENGTH_BOX_MARGIN", "STRONG_CORRECTION",
+__all__ = ["Generation", "generate", "CLIP_X0", "CONDITION_T_MAX", "LENGTH_BOX_MARGIN", "PLANE_REFRESH",
+           "STRONG_CORRECTION",
            "DEFAULT_CHECKPOINT",
            "load_default_model", "as_design_spec", "sampling_scheduler"]
 
@@ -58,9 +59,14 @@ validation parts at 200 DDIM steps the box lowered the Chamfer distance to the p
 23.2 -> 15.9 mm and |g - c| length 105 -> 10 mm, volume 207 -> 162 cm^3 (docs/generate.md,
 "The length box")."""
 
-PLANE_REFRESH: int | None = None
-"""Formula 10's g tracks its mirror plane between reverse steps and searches it in full every
-this many steps (``sampling.sample``'s ``plane_refresh``; None: every step, the paper's g)."""
+PLANE_REFRESH: int | None = 10
+"""Formula 10's g tracks its mirror plane from one reverse step to the next and searches it in
+full every 10 steps (ours; ``sampling.sample``'s ``plane_refresh``, ``measure.cloud.TrackedMeasure``;
+None: the search at every step, the paper's g). The search was 45 % of g's forward cost; on 12
+validation parts at 200 DDIM steps (v5, eta_c = 1e-3) corrected sampling took 35.9 against 43.2 s
+a cloud with the same mean |g - c| within the noise (length 11.79 / 11.79 mm, thickness 1.67 /
+1.61 mm, symmetry 0.236 / 0.232, volume 146 / 147 cm^3, local thickness 2.01 / 2.13 mm, tracked /
+searched; docs/generate.md, "Tracked mirror plane")."""
 
 STRONG_CORRECTION: Mapping[str, Any] = MappingProxyType({
     "eta_correction": 0.1,
@@ -213,6 +219,8 @@ def generate(
     correction_weights : (6,) weights of the six terms of Formula 10's L_cons
         (PARAMETER_NAMES order; None: all 1, the paper). ``STRONG_CORRECTION`` holds the
         measured stronger setting (eta_c and weights, docs/generate.md).
+    plane_refresh : g's mirror plane is tracked between reverse steps and searched in full
+        every this many (``PLANE_REFRESH``; None: every step, the paper).
     """
     t0 = time.time()
     for name, v, lo in (("n", n, 1), ("steps", steps, 1), ("seed", seed, 0)):
