@@ -346,6 +346,9 @@ def test_plane_refresh_tracks_the_plane_of_the_real_measurement_only():
     every = sample(GaussianEps(s), s, c, plane_refresh=1, **kw)
     tracked = sample(GaussianEps(s), s, c, plane_refresh=5, **kw)
     assert torch.equal(full.points_mm, every.points_mm)
+    # the default g computes only the given terms (length, symmetry): the same sample as all six
+    six = sample(GaussianEps(s), s, c, **{**kw, "measure_fn": lambda p: measure_cloud(p)})
+    assert torch.allclose(full.points_mm, six.points_mm, rtol=0, atol=1e-4)
     assert not torch.equal(full.points_mm, tracked.points_mm)
     assert float(tracked.l_cons[0]) < 0.8 * float(off.l_cons[0])
     # the result's L_cons is always the full g

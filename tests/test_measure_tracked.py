@@ -102,3 +102,29 @@ def test_bad_clouds_are_rejected_like_measure_cloud():
         tm(torch.full((100, 3), float("nan")))
     with pytest.raises(PointCloudError, match="shape"):
         tm(torch.zeros(100, 2))
+
+
+@pytest.mark.parametrize("which", [("length",), ("length", "thickness"), ("symmetry",), ("volume", "curvature")])
+def test_which_computes_the_asked_parameters_as_all_six_do_and_nan_the_rest(which):
+    from paramcad.spec.params import PARAMETER_NAMES
+
+    pts = torch.tensor(_moved(_box_cloud(), 4.0))
+    asked = torch.tensor([n in which for n in PARAMETER_NAMES])
+    x1 = pts.clone().requires_grad_(True)
+    x2 = pts.clone().requires_grad_(True)
+    part, full = measure_cloud(x1, which=which), measure_cloud(x2)
+    assert torch.equal(part[asked], full[asked]) and torch.isnan(part[~asked]).all()
+    (a1,) = torch.autograd.grad(part[asked].sum(), x1)
+    (a2,) = torch.autograd.grad(full[asked].sum(), x2)
+    assert torch.allclose(a1, a2, rtol=1e-12, atol=1e-15)
+    tracked = TrackedMeasure(refresh=1, which=which)(pts)
+    assert torch.equal(tracked[asked], full[asked].detach())
+
+
+def test_which_names_unknown_parameters():
+    pts = torch.tensor(_box_cloud(256))
+    for bad in (("lenght",), ()):
+        with pytest.raises(PointCloudError, match="which"):
+            measure_cloud(pts, which=bad)
+    with pytest.raises(PointCloudError, match="which"):
+        TrackedMeasure(which=["mass"])

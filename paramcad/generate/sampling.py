@@ -52,10 +52,13 @@ estimate onto shapes of the requested size, a hard form of the constraint Formul
 steers towards (projected sampling, Christopher et al. 2024). docs/generate.md has the
 measured effect.
 
-Cost: ``measure_cloud`` takes ~0.2 s forward + 0.03 s backward at 2,048
-points on one thread, ~20x the network; ``correction_steps=k`` corrects only
+Cost: ``measure_cloud`` takes ~0.1-0.2 s forward + 0.05 s backward at 2,048
+points on one thread, ~10x the network; ``correction_steps=k`` corrects only
 the last k steps, where x0_hat is sharp enough for the measurement to mean
-something.
+something. The default g (``measure_cloud``) computes only the terms L_cons uses
+(given somewhere in the batch, weight > 0; ``measure_cloud``'s ``which``), with the
+mirror plane tracked between steps where ``plane_refresh`` is set
+(``measure.cloud.TrackedMeasure``): length alone costs ~0.03 s a step.
 """
 
 from __future__ import annotations
@@ -69,7 +72,7 @@ import torch
 from paramcad.errors import ParamCadError
 from paramcad.generate.conditioning import Condition, denormalise_params
 from paramcad.generate.schedulers import DDIMScheduler, clamp_x0
-from paramcad.spec.params import normalisation_vector
+from paramcad.spec.params import PARAMETER_NAMES, normalisation_vector
 
 __all__ = [
     "SamplingError",
@@ -363,13 +366,21 @@ def sample(
         mfn = default_measure_fn()
     want_trace = has_params and mfn is not None and (do_correct or return_trace)
     step_fn = mfn  # g inside the loop
-    if plane_refresh is not None and want_trace:
+    if want_trace:
         from paramcad.measure.cloud import TrackedMeasure, measure_cloud  # type: ignore[import-not-found]
 
-        if mfn is not measure_cloud:
+        if plane_refresh is not None and mfn is not measure_cloud:
             raise SamplingError("plane_refresh tracks the mirror plane of the default g (measure_cloud); "
                                 "it does not apply to a custom measure_fn")
-        step_fn = TrackedMeasure(refresh=plane_refresh)
+        if mfn is measure_cloud:
+            # the default g computes only the terms L_cons uses: those given (and weighted) somewhere in the batch
+            assert cond is not None
+            given = cond.param_mask.any(dim=0)
+            used = given if weights is None else given & (weights > 0).to(given.device)
+            if not bool(used.any()):  # every given term weighted 0: L_cons is 0 either way
+                used = given
+            step_fn = TrackedMeasure(refresh=1 if plane_refresh is None else plane_refresh,
+                                     which=[n for n, u in zip(PARAMETER_NAMES, used.tolist()) if u])
 
     scheduler.set_timesteps(steps)
     n_steps = len(scheduler.timesteps)

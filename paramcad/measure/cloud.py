@@ -32,16 +32,17 @@ Definitions and measured accuracy: docs/parameters.md. All lengths mm.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
 
 from paramcad.errors import PointCloudError
-from paramcad.measure.cloud_sheet import _band_mean, _crease_corrected, _sg, _tangent_basis, cloud_fields
+from paramcad.measure.cloud_sheet import _band_mean, _crease_corrected, _sg, _tangent_basis, cloud_fields, cloud_neighbours
 from paramcad.measure.cloud_symmetry import _symmetry, _tracked_symmetry
 from paramcad.measure.definitions import DEFAULT_MEASURE_CONFIG, MeasureConfig, Measurement
 from paramcad.measure.mesh import mirror_plane_normals, resolve_degenerate_axes
+from paramcad.spec.params import PARAMETER_NAMES
 
 __all__ = ["measure_cloud", "measure_points", "cloud_fields", "TrackedMeasure"]
 
@@ -165,53 +166,76 @@ def _volume(
     return vol, area.sum()
 
 
+def _check_which(which: Any) -> frozenset[str]:
+    """``which`` (None or parameter names) as a set of PARAMETER_NAMES; PointCloudError naming the
+    unknown ones."""
+    if which is None:
+        return frozenset(PARAMETER_NAMES)
+    names = frozenset([which] if isinstance(which, str) else which)
+    bad = sorted(names - set(PARAMETER_NAMES))
+    if bad or not names:
+        raise PointCloudError(f"which: need one or more of {', '.join(PARAMETER_NAMES)}, got {sorted(names)}")
+    return names
+
+
 def _measure_one(
     x: torch.Tensor, config: MeasureConfig, normals: torch.Tensor | None,
     plane: tuple[torch.Tensor, float, torch.Tensor] | None = None, track_iters: int = 3,
+    which: frozenset[str] = frozenset(PARAMETER_NAMES),
 ) -> tuple[torch.Tensor, dict[str, Any]]:
     """g of one cloud (6,) and its by-products; ``plane`` (normal (3,), offset from the centroid,
     mm, normal in the principal frame (3,); an earlier call's ``extra["best_plane"]``): score
-    that mirror plane only (``_tracked_symmetry``) instead of the candidate search."""
-    f = cloud_fields(x, config)
+    that mirror plane only (``_tracked_symmetry``) instead of the candidate search. Only the
+    parameters in ``which`` are computed, the others are NaN: length alone needs no surface fits,
+    and symmetry (the mirror search) is skipped unless asked for."""
+    nan = x.new_tensor(float("nan"))
+    f = cloud_neighbours(x, config) if which <= {"length"} else cloud_fields(x, config)
     c, axes, proj, cands = _principal(x, config, f)
     extents = proj.max(dim=0).values - proj.min(dim=0).values
-    keep = f["keep"]
-    n = x.shape[0]
-    tau_c, conf = _crease_corrected(f, config)
-    # thickness field smoothed over the nearest fits on the point's own wall,
-    # weighted by their confidence (the fit noise, ~1-3 %, would otherwise widen
-    # the distribution and bias the 90th percentile up)
-    ks = min(config.cloud_k_smooth, f["fit_idx"].shape[1])
-    nb_idx = f["fit_idx"][:, :ks]
-    wk = conf[nb_idx] * f["fit_w"][:, :ks]
-    tau_s = (tau_c[nb_idx] * wk).sum(1) / wk.sum(1).clamp_min(1e-12)
-    band = config.cloud_quantile_band
-    thickness = _band_mean(tau_s, config.thickness_percentile, band, conf)
-    local = _band_mean(tau_s, config.local_thickness_percentile, band, conf)
-    if int(keep.sum()) < max(16, n // 20):  # almost everything is a crease: use every fit
-        keep = torch.ones_like(keep)
-    curv = f["kappa"][keep].mean()
-    # every point carries the smoothed, crease-corrected wall thickness of its
-    # neighbourhood into the volume (a point's own crease fit has a heavy tail:
-    # the hub caps' volume read +50 % with it), capped at cloud_crease_cap x the
-    # local thickness
-    tau_eff = torch.minimum(tau_s, config.cloud_crease_cap * _sg(local, config))
-    vol, area = _volume(x, f, tau_eff, normals, config)
-    if plane is None:
-        scores, planes, offsets = _symmetry(x, c, cands, f, config)
-    else:
-        scores, planes, offsets = _tracked_symmetry(x, c, axes, plane, f, config, track_iters)
-    best = int(torch.argmax(scores.detach()))
-    sym = scores.max()
-    out = torch.stack([extents[0], curv, thickness, sym, vol / 1000.0, local])
-    extra = {"extents": extents, "centroid": c, "axes": axes, "scores": scores, "planes": planes, "area": area,
-             "best_plane": (planes[best].detach().clone(), float(offsets[best] - c.detach() @ planes[best].detach()),
-                            axes.detach() @ planes[best].detach())}
+    extra: dict[str, Any] = {"extents": extents, "centroid": c, "axes": axes, "area": nan, "best_plane": None}
+    curv = thickness = local = vol = sym = nan
+    if not which <= {"length"}:
+        keep = f["keep"]
+        n = x.shape[0]
+        tau_c, conf = _crease_corrected(f, config)
+        # thickness field smoothed over the nearest fits on the point's own wall,
+        # weighted by their confidence (the fit noise, ~1-3 %, would otherwise widen
+        # the distribution and bias the 90th percentile up)
+        ks = min(config.cloud_k_smooth, f["fit_idx"].shape[1])
+        nb_idx = f["fit_idx"][:, :ks]
+        wk = conf[nb_idx] * f["fit_w"][:, :ks]
+        tau_s = (tau_c[nb_idx] * wk).sum(1) / wk.sum(1).clamp_min(1e-12)
+        band = config.cloud_quantile_band
+        thickness = _band_mean(tau_s, config.thickness_percentile, band, conf)
+        local = _band_mean(tau_s, config.local_thickness_percentile, band, conf)
+        if int(keep.sum()) < max(16, n // 20):  # almost everything is a crease: use every fit
+            keep = torch.ones_like(keep)
+        curv = f["kappa"][keep].mean()
+        if "volume" in which:
+            # every point carries the smoothed, crease-corrected wall thickness of its
+            # neighbourhood into the volume (a point's own crease fit has a heavy tail:
+            # the hub caps' volume read +50 % with it), capped at cloud_crease_cap x the
+            # local thickness
+            tau_eff = torch.minimum(tau_s, config.cloud_crease_cap * _sg(local, config))
+            vol, extra["area"] = _volume(x, f, tau_eff, normals, config)
+    if "symmetry" in which:
+        if plane is None:
+            scores, planes, offsets = _symmetry(x, c, cands, f, config)
+        else:
+            scores, planes, offsets = _tracked_symmetry(x, c, axes, plane, f, config, track_iters)
+        best = int(torch.argmax(scores.detach()))
+        sym = scores.max()
+        extra.update(scores=scores, planes=planes, best_plane=(
+            planes[best].detach().clone(), float(offsets[best] - c.detach() @ planes[best].detach()),
+            axes.detach() @ planes[best].detach()))
+    vals = dict(zip(PARAMETER_NAMES, (extents[0], curv, thickness, sym, vol / 1000.0, local)))
+    out = torch.stack([vals[name] if name in which else nan for name in PARAMETER_NAMES])
     return out, extra
 
 
 def measure_cloud(
-    points: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG, normals: torch.Tensor | None = None
+    points: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG, normals: torch.Tensor | None = None,
+    which: Sequence[str] | None = None,
 ) -> torch.Tensor:
     """g(X): the six parameters of a point cloud, differentiable w.r.t. ``points``.
 
@@ -221,6 +245,10 @@ def measure_cloud(
     normals : optional tensor shaped like ``points``, outward unit normals; used
         for the volume only (divergence theorem). The points-only path is the
         main one.
+    which : the parameters to compute (PARAMETER_NAMES; None: all six); the others are NaN.
+        The computed ones are the same values and gradients as with all six; length alone
+        skips the surface fits, and without symmetry the mirror search is skipped (what a
+        consistency loss over the given parameters needs).
     Returns (6,) or (B, 6) in PARAMETER_NAMES order -- length mm, curvature
     mm^-1, thickness mm, symmetry (0..1), volume cm^3, local_thickness mm --
     with the dtype of ``points`` (computed in float64).
@@ -231,6 +259,7 @@ def measure_cloud(
     thread count is the caller's setting).
     """
     pts = _check_cloud(points, config)
+    names = _check_which(which)
     batched = pts.ndim == 3
     xb = pts if batched else pts[None]
     nb = None
@@ -247,7 +276,7 @@ def measure_cloud(
     for b in range(xb.shape[0]):
         x = xb[b].to(torch.float64)
         nrm = None if nb is None else nb[b].to(torch.float64)
-        out, _ = _measure_one(x, config, nrm)
+        out, _ = _measure_one(x, config, nrm, which=names)
         outs.append(out)
     res = torch.stack(outs).to(pts.dtype)
     return res if batched else res[0]
@@ -268,15 +297,17 @@ class TrackedMeasure:
 
     refresh : full search every this many calls (1: always, i.e. ``measure_cloud``).
     track_iters : Gauss-Newton steps of the tracked plane (>= 1).
+    which : the parameters to compute, as ``measure_cloud``'s (None: all six).
     A batch of another size than the last call's starts over with a full search.
     """
 
     def __init__(self, config: MeasureConfig = DEFAULT_MEASURE_CONFIG, refresh: int = 10,
-                 track_iters: int = 3) -> None:
+                 track_iters: int = 3, which: Sequence[str] | None = None) -> None:
         for name, v in (("refresh", refresh), ("track_iters", track_iters)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise PointCloudError(f"TrackedMeasure: {name} must be an int >= 1, got {v!r}")
         self.config = config
+        self.which = _check_which(which)
         self.refresh = refresh
         self.track_iters = track_iters
         self.calls = 0
@@ -291,10 +322,11 @@ class TrackedMeasure:
         outs, planes = [], []
         for b in range(xb.shape[0]):
             plane = None if full else self._planes[b]  # type: ignore[index]
-            out, extra = _measure_one(xb[b].to(torch.float64), self.config, None, plane, self.track_iters)
+            out, extra = _measure_one(xb[b].to(torch.float64), self.config, None, plane, self.track_iters,
+                                      self.which)
             outs.append(out)
             planes.append(extra["best_plane"])
-        self._planes = planes
+        self._planes = planes if "symmetry" in self.which else None
         self.calls += 1
         res = torch.stack(outs).to(pts.dtype)
         return res if batched else res[0]

@@ -19,7 +19,7 @@ import torch
 
 from paramcad.measure.definitions import DEFAULT_MEASURE_CONFIG, MeasureConfig
 
-__all__ = ["cloud_fields"]
+__all__ = ["cloud_fields", "cloud_neighbours"]
 
 
 def _band_mean(
@@ -172,6 +172,22 @@ def _area_factor(count: torch.Tensor, config: MeasureConfig) -> torch.Tensor:
 # ---------------------------------------------------------------------------
 
 
+def cloud_neighbours(x: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG) -> dict[str, Any]:
+    """The neighbour structure of :func:`cloud_fields` alone: ``tree`` (a cKDTree of ``x`` (N, 3))
+    and ``idx`` (N, K) the K = max(cloud_k_fit, cloud_k_density + 1) nearest (row 0 = the point)."""
+    from scipy.spatial import cKDTree
+
+    n = x.shape[0]
+    kmax = max(min(config.cloud_k_fit, n), min(config.cloud_k_density + 1, n))
+    xn = x.detach().cpu().numpy()
+    tree = cKDTree(xn)
+    _, idx_np = tree.query(xn, k=kmax)
+    idx_np = np.asarray(idx_np, dtype=np.int64).reshape(n, kmax)
+    # make row 0 the point itself (duplicates may come first otherwise)
+    idx_np[:, 0] = np.arange(n)
+    return {"tree": tree, "idx": torch.from_numpy(idx_np).to(x.device)}
+
+
 def cloud_fields(x: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG) -> dict[str, Any]:
     """Per-point fields of one cloud ``x`` (N, 3), mm (float64 recommended).
 
@@ -186,21 +202,14 @@ def cloud_fields(x: torch.Tensor, config: MeasureConfig = DEFAULT_MEASURE_CONFIG
     label, own residual) describing every point's fit (detached under
     ``cloud_straight_through``).
     """
-    from scipy.spatial import cKDTree
-
     cfg = config
     n = x.shape[0]
     k = min(cfg.cloud_k_fit, n)
     kd = min(cfg.cloud_k_density + 1, n)
-    kmax = max(k, kd)
+    near = cloud_neighbours(x, cfg)
+    tree, idx = near["tree"], near["idx"]
     xn = x.detach().cpu().numpy()
-    tree = cKDTree(xn)
-    _, idx_np = tree.query(xn, k=kmax)
-    idx_np = np.asarray(idx_np, dtype=np.int64).reshape(n, kmax)
-    # make row 0 the point itself (duplicates may come first otherwise)
-    idx_np[:, 0] = np.arange(n)
-    idx_fit, wfit = _fit_neighbourhoods(xn, idx_np[:, :k], cfg)
-    idx = torch.from_numpy(idx_np).to(x.device)
+    idx_fit, wfit = _fit_neighbourhoods(xn, idx[:, :k].cpu().numpy(), cfg)
     dt, dev = x.dtype, x.device
 
     fidx = torch.from_numpy(idx_fit).to(dev)
