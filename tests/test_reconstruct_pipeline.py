@@ -206,3 +206,61 @@ def test_snapping_puts_a_box_cloud_s_faces_back_on_their_planes():
             q = out[on]
             assert np.linalg.svd(q - q.mean(axis=0), compute_uv=False)[-1] / np.sqrt(len(q)) < 1e-9
             assert abs(np.median(out[face, ax]) - np.median(v[face, ax])) < 0.01
+
+
+def _sphere_cloud(n=3000, r=30.0, seed=0):
+    rng = np.random.default_rng(seed)
+    d = rng.standard_normal((n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return r * d
+
+
+def _torn_poisson(calls):
+    """screened_poisson stand-in: at the paper's weight the sphere with its top cap cut flat at
+    z = 18 mm (the cap's points, up to 12 mm away, are then far from the mesh), at any other
+    weight the whole sphere."""
+    import trimesh
+
+    def fake(points, normals, depth=12, point_weight=0.001, samples_per_node=1.5):
+        calls.append(point_weight)
+        s = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
+        v, f = np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)
+        if point_weight == 0.001:
+            v[:, 2] = np.minimum(v[:, 2], 18.0)
+        return v, f
+    return fake
+
+
+def test_a_torn_thin_wall_is_meshed_again_with_stronger_screening(monkeypatch):
+    import paramcad.reconstruct as rc
+    from paramcad.reconstruct import ReconstructConfig, reconstruct_mesh
+    from paramcad.reconstruct.config import PoissonConfig
+
+    calls: list[float] = []
+    monkeypatch.setattr(rc, "screened_poisson", _torn_poisson(calls))
+    pts = _sphere_cloud()
+    m = reconstruct_mesh(pts)
+    assert calls == [0.001, 1.0]
+    assert m.report["retry"]["kept"] == "retry" and m.report["retry"]["point_weight"] == 1.0
+    assert "coverage" in m.report["retry"]["first"]["failed"] and m.report["retry"]["first"]["coverage_far_share"] > 0.05
+    assert not m.report["checks"]["failed"]
+    # without the retry the tear is a clear error naming the check
+    calls.clear()
+    with pytest.raises(GeometryError, match="coverage"):
+        reconstruct_mesh(pts, ReconstructConfig(poisson=PoissonConfig(retry_point_weight=None)))
+    assert calls == [0.001]
+
+
+def test_a_retry_that_fails_too_keeps_the_first_mesh_and_says_so(monkeypatch):
+    import paramcad.reconstruct as rc
+    from paramcad.reconstruct import ReconstructConfig, reconstruct_mesh
+    from paramcad.reconstruct.config import CheckConfig, PoissonConfig
+
+    calls: list[float] = []
+    tear = _torn_poisson([])
+    monkeypatch.setattr(rc, "screened_poisson", lambda p, n, depth, point_weight, spn: (
+        calls.append(point_weight), tear(p, n, depth, 0.001, spn))[1])  # tears at every weight
+    cfg = ReconstructConfig(poisson=PoissonConfig(retry_point_weight=4.0), checks=CheckConfig(raise_on_failure=False))
+    m = reconstruct_mesh(_sphere_cloud(), cfg)
+    assert calls == [0.001, 4.0] and m.report["retry"]["kept"] == "first"
+    assert "coverage" in m.report["retry"]["failed"] and "coverage" in m.report["checks"]["failed"]

@@ -26,7 +26,7 @@ from __future__ import annotations
 import sys
 import time
 import types
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -133,7 +133,9 @@ def reconstruct_mesh(
     of edges bending more than the limit before / after, faces; or ``"skipped"``), ``smoothing`` (method, ``despike``:
     kinked faces before / after, steps, vertices moved, largest move in mm; guard:
     intersecting pairs found and vertices reverted), ``checks`` (see
-    :func:`mesh_report`), ``seconds`` (per sub-stage and ``total``).
+    :func:`mesh_report`), ``seconds`` (per sub-stage and ``total``), and ``retry`` where the
+    coverage check failed and the stage ran again at ``poisson.retry_point_weight`` (which
+    result was kept, the other's failed checks and far share).
 
     Raises PointCloudError for an empty, non-finite, wrongly shaped or too
     small cloud; GeometryError when a final check fails (with
@@ -283,6 +285,21 @@ def reconstruct_mesh(
     report["n_vertices"] = int(v.shape[0])
     report["n_faces"] = int(f.shape[0])
     seconds["total"] = time.perf_counter() - t_all
+    if "coverage" in rep["failed"] and pc.retry_point_weight is not None and pc.retry_point_weight != pc.point_weight:
+        # Poisson tore a thin wall (a 2,048-point hub cap: 5.8 % of the points > 6 spacings from the
+        # mesh at the paper's weight 0.001, 0.6 % at 1): once more with stronger screening
+        retry = replace(config, poisson=replace(pc, point_weight=pc.retry_point_weight, retry_point_weight=None),
+                        checks=replace(cc, raise_on_failure=False))
+        second = reconstruct_mesh(points, retry, normals=normals, targets=targets)
+        first = {"failed": list(rep["failed"]), "coverage_far_share": rep["coverage"]["far_share"],
+                 "point_weight": pc.point_weight, "seconds": seconds["total"]}
+        if not second.report["checks"]["failed"]:
+            second.report["retry"] = {"first": first, "point_weight": pc.retry_point_weight, "kept": "retry"}
+            second.report["seconds"]["total"] += seconds["total"]
+            return second
+        report["retry"] = {"point_weight": pc.retry_point_weight, "kept": "first",
+                           "failed": list(second.report["checks"]["failed"]),
+                           "coverage_far_share": second.report["checks"]["coverage"]["far_share"]}
     if cc.raise_on_failure:
         raise_if_failed(rep, "reconstructed mesh")
     return MeshResult(v, f, report)

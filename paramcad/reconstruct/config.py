@@ -98,6 +98,9 @@ class PoissonConfig:
     samples_per_node: float = 1.5  # Kazhdan's default
     keep_largest: bool = True     # keep the largest connected component
     close_holes_max: int = 64     # ours: fill holes of <= 64 boundary vertices (0 = off)
+    retry_point_weight: float | None = 1.0  # ours: where the final mesh misses part of the cloud (the
+    # coverage check; Poisson tore a thin wall), the stage runs again from the Poisson step with this
+    # screening weight and keeps the retry if it passes every check (None: no retry); docs/reconstruct.md
 
 
 @dataclass(frozen=True)
