@@ -239,15 +239,15 @@ def test_a_torn_thin_wall_is_meshed_again_with_stronger_screening(monkeypatch):
     calls: list[float] = []
     monkeypatch.setattr(rc, "screened_poisson", _torn_poisson(calls))
     pts = _sphere_cloud()
-    m = reconstruct_mesh(pts)
+    m = reconstruct_mesh(pts, ReconstructConfig(poisson=PoissonConfig(retry_point_weight=1.0)))
     assert calls == [0.001, 1.0]
     assert m.report["retry"]["kept"] == "retry" and m.report["retry"]["point_weight"] == 1.0
     assert "coverage" in m.report["retry"]["first"]["failed"] and m.report["retry"]["first"]["coverage_far_share"] > 0.05
     assert not m.report["checks"]["failed"]
-    # without the retry the tear is a clear error naming the check
+    # without the retry (the default) the tear is a clear error naming the check
     calls.clear()
     with pytest.raises(GeometryError, match="coverage"):
-        reconstruct_mesh(pts, ReconstructConfig(poisson=PoissonConfig(retry_point_weight=None)))
+        reconstruct_mesh(pts)
     assert calls == [0.001]
 
 

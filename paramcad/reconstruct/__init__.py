@@ -287,7 +287,7 @@ def reconstruct_mesh(
     seconds["total"] = time.perf_counter() - t_all
     if "coverage" in rep["failed"] and pc.retry_point_weight is not None and pc.retry_point_weight != pc.point_weight:
         # Poisson tore a thin wall (a 2,048-point hub cap: 5.8 % of the points > 6 spacings from the
-        # mesh at the paper's weight 0.001, 0.6 % at 1): once more with stronger screening
+        # mesh at the paper's weight 0.001, 0.6 % at 1): once more with stronger screening (opt-in)
         retry = replace(config, poisson=replace(pc, point_weight=pc.retry_point_weight, retry_point_weight=None),
                         checks=replace(cc, raise_on_failure=False))
         second = reconstruct_mesh(points, retry, normals=normals, targets=targets)

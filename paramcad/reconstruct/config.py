@@ -98,9 +98,10 @@ class PoissonConfig:
     samples_per_node: float = 1.5  # Kazhdan's default
     keep_largest: bool = True     # keep the largest connected component
     close_holes_max: int = 64     # ours: fill holes of <= 64 boundary vertices (0 = off)
-    retry_point_weight: float | None = 1.0  # ours: where the final mesh misses part of the cloud (the
-    # coverage check; Poisson tore a thin wall), the stage runs again from the Poisson step with this
-    # screening weight and keeps the retry if it passes every check (None: no retry); docs/reconstruct.md
+    retry_point_weight: float | None = None  # ours, opt-in (1.0 tried): where the final mesh misses part of
+    # the cloud (the coverage check; Poisson tore a thin wall), the stage runs again from the Poisson step
+    # with this screening weight and keeps the retry if it passes every check. Off: the retries measured
+    # passed the checks with spurious surface or handles (docs/reconstruct.md, "Checks")
 
 
 @dataclass(frozen=True)
