@@ -38,7 +38,8 @@ import numpy as np
 import torch
 
 from paramcad.errors import PointCloudError
-from paramcad.measure.cloud_sheet import _band_mean, _crease_corrected, _sg, _tangent_basis, cloud_fields, cloud_neighbours
+from paramcad.measure.cloud_sheet import (_band_mean, _crease_corrected, _sg, _tangent_basis, cloud_fields,
+                                          cloud_neighbours)
 from paramcad.measure.cloud_symmetry import _symmetry, _tracked_symmetry
 from paramcad.measure.definitions import DEFAULT_MEASURE_CONFIG, MeasureConfig, Measurement
 from paramcad.measure.mesh import mirror_plane_normals, resolve_degenerate_axes
