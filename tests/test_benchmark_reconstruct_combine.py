@@ -33,12 +33,13 @@ def test_the_later_folder_wins_a_case_and_variants_are_left_out(tmp_path):
     assert [(m["family"], m["missed"]) for m in misses(recs)] == [
         ("shell", ["watertight", "valid_solid", "hausdorff_ok"])]
 
-    out = combine_report(tmp_path / "out", [old, new])
+    (tmp_path / "notes").mkdir()  # a folder of notes in the glob: skipped, and said so
+    out = combine_report(tmp_path / "out", [old, tmp_path / "notes", new])
     all_2048 = next(r for r in out["summary"] if r["family"] == "all" and r["points"] == 2048)
     assert all_2048["parts"] == 2 and all_2048["hausdorff_ok"] == 1.0
     text = (tmp_path / "out" / "combined.md").read_text()
     assert "1 of 3 cases miss a target" in text and "| 25000 | shell | 4000 | watertight, valid_solid" in text
-    assert "s1 (1), s2 (2)" in text
+    assert "s1 (1), s2 (2)" in text and "Skipped (no cases/): notes" in text
     saved = json.loads((tmp_path / "out" / "combined.json").read_text())
     assert saved["folders"] == [str(old), str(new)] and len(saved["cases"]) == 3
     assert (tmp_path / "out" / "combined.png").stat().st_size > 0

@@ -19,21 +19,29 @@ from typing import Any, Mapping, Sequence
 
 from paramcad.errors import FileFormatError
 
-__all__ = ["combine_records", "misses", "misses_markdown", "combine_report", "register"]
+__all__ = ["run_folders", "combine_records", "misses", "misses_markdown", "combine_report", "register"]
 
 CASE_NAME = re.compile(r"^(?P<family>[a-z_]+)-(?P<seed>\d{4})-(?P<points>\d+)\.json$")
 
 
+def run_folders(folders: Sequence[str | Path]) -> tuple[list[Path], list[Path]]:
+    """``folders`` split into benchmark runs (with ``cases/``) and the rest (skipped, so that a glob
+    over a records folder may include notes and combined tables). FileNotFoundError when none is a run."""
+    runs = [Path(f) for f in folders if (Path(f) / "cases").is_dir()]
+    if not runs:
+        raise FileNotFoundError(f"no cases/ folder under {', '.join(str(f) for f in folders)} "
+                                "(not reconstruct benchmark runs)")
+    return runs, [Path(f) for f in folders if Path(f) not in runs]
+
+
 def combine_records(folders: Sequence[str | Path]) -> list[dict[str, Any]]:
-    """Records of the plain cases under ``folders`` (each a results folder with ``cases/``), one per
-    (family, seed, points): the one of the last folder that has it. Each record gets ``source``
-    (its folder). Raises FileFormatError naming the file for a case file that is not a record and
-    FileNotFoundError for a folder without ``cases/``."""
+    """Records of the plain cases under ``folders`` (results folders with ``cases/``; others are
+    skipped, see :func:`run_folders`), one per (family, seed, points): the one of the last folder
+    that has it. Each record gets ``source`` (its folder). Raises FileFormatError naming the file
+    for a case file that is not a record."""
     latest: dict[tuple[str, int, int], dict[str, Any]] = {}
-    for folder in folders:
-        cases = Path(folder) / "cases"
-        if not cases.is_dir():
-            raise FileNotFoundError(f"{folder}: no cases/ folder (not a reconstruct benchmark run)")
+    for folder in run_folders(folders)[0]:
+        cases = folder / "cases"
         for path in sorted(cases.iterdir()):
             m = CASE_NAME.match(path.name)
             if m is None:
@@ -80,17 +88,19 @@ def combine_report(out: str | Path, folders: Sequence[str | Path]) -> dict[str, 
     from paramcad.benchmarks.reconstruct import TARGETS, _plot, markdown, summarise
     from paramcad.io.atomic import write_json_atomic, write_text_atomic
 
-    records = combine_records(folders)
+    runs, skipped = run_folders(folders)
+    records = combine_records(runs)
     if not records:
-        raise FileNotFoundError(f"no case records under {', '.join(str(f) for f in folders)}")
+        raise FileNotFoundError(f"no case records under {', '.join(str(f) for f in runs)}")
     rows = summarise(records)
     miss = misses(records)
     text = (markdown(rows) + f"\n{len(miss)} of {len(records)} cases miss a target:\n\n" + misses_markdown(miss)
-            + "\nCases from: " + ", ".join(f"{Path(str(f)).name} "
-                                          f"({sum(r['source'] == str(f) for r in records)})" for f in folders) + "\n")
+            + "\nCases from: " + ", ".join(f"{f.name} ({sum(r['source'] == str(f) for r in records)})" for f in runs)
+            + "\n" + (f"Skipped (no cases/): {', '.join(f.name for f in skipped)}\n" if skipped else ""))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "combined.json", {"folders": [str(f) for f in folders], "summary": rows, "misses": miss,
+    write_json_atomic(out / "combined.json", {"folders": [str(f) for f in runs], "skipped": [str(f) for f in skipped],
+                                              "summary": rows, "misses": miss,
                                               "targets": TARGETS,
                                               "cases": [{k: r.get(k) for k in ("family", "seed", "points", "source")}
                                                         for r in records]})
