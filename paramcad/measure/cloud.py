@@ -227,7 +227,7 @@ def _measure_one(
         best = int(torch.argmax(scores.detach()))
         sym = scores.max()
         extra.update(scores=scores, planes=planes, best_plane=(
-            planes[best].detach().clone(), float(offsets[best] - c.detach() @ planes[best].detach()),
+            planes[best].detach().clone(), float(offsets[best].detach() - c.detach() @ planes[best].detach()),
             axes.detach() @ planes[best].detach()))
     vals = dict(zip(PARAMETER_NAMES, (extents[0], curv, thickness, sym, vol / 1000.0, local)))
     out = torch.stack([vals[name] if name in which else nan for name in PARAMETER_NAMES])
