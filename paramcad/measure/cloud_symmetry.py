@@ -116,6 +116,18 @@ def _refine_plane(
     return n_, d_, sub_score
 
 
+def _rough_scores(
+    x: torch.Tensor, planes: list[tuple[torch.Tensor, torch.Tensor]], f: dict[str, Any], config: MeasureConfig
+) -> torch.Tensor:
+    """Unrefined point-to-plane mirror scores (M,) of the planes (normal (3,), offset ()) on every
+    ``len(x) // cloud_refine_points``-th point of ``x`` (N, 3); no gradient."""
+    h = config.symmetry_bandwidth
+    sub = x.detach()[:: max(1, x.shape[0] // config.cloud_refine_points)]
+    with torch.no_grad():
+        return torch.stack([torch.exp(-_mirror_dist2(sub, n.detach(), torch.as_tensor(d).detach(), f, config, k=4,
+                                                     skin=False)[0] / h**2).mean() for n, d in planes])
+
+
 def _symmetry(
     x: torch.Tensor, c: torch.Tensor, cands: torch.Tensor, f: dict[str, Any], config: MeasureConfig
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -133,13 +145,7 @@ def _symmetry(
     m = cands.shape[0]
     n0s = [_sg(cands[i], config) for i in range(m)]
     d0s = [(c @ n) if not st else (c @ n).detach() for n in n0s]
-    stride = max(1, x.shape[0] // config.cloud_refine_points)
-    sub = x.detach()[::stride]
-    with torch.no_grad():
-        rough = torch.stack(
-            [torch.exp(-_mirror_dist2(sub, n.detach(), d.detach(), f, config, k=4, skin=False)[0] / h**2).mean()
-             for n, d in zip(n0s, d0s)]
-        )
+    rough = _rough_scores(x, [(n, d) for n, d in zip(n0s, d0s)], f, config)
     scores: list[torch.Tensor | None] = [None] * m
     normals: list[torch.Tensor] = list(n0s)
     offsets: list[torch.Tensor] = list(d0s)
@@ -185,13 +191,9 @@ def _tracked_symmetry(
     starts = [n_world]
     if float(torch.abs(n_world @ n_frame)) < 1.0 - 1e-6:
         starts.append(n_frame / n_frame.norm())
-    stride = max(1, x.shape[0] // config.cloud_refine_points)
-    sub = x.detach()[::stride]
     if len(starts) > 1:
-        with torch.no_grad():
-            rough = [float(torch.exp(-_mirror_dist2(sub, n, c.detach() @ n + plane[1], f, config, k=4,
-                                                    skin=False)[0] / h**2).mean()) for n in starts]
-        starts = [starts[int(np.argmax(rough))]]
+        rough = _rough_scores(x, [(n, c.detach() @ n + plane[1]) for n in starts], f, config)
+        starts = [starts[int(torch.argmax(rough))]]
     n0 = _sg(starts[0], config)
     d0 = c @ n0 + plane[1]
     if config.cloud_straight_through:
