@@ -28,7 +28,6 @@ beside it.
 
 from __future__ import annotations
 
-import itertools
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -45,6 +44,7 @@ __all__ = [
     "hausdorff",
     "one_sided_hausdorff",
     "point_to_surface",
+    "MeshDistance",
     "sample_surface",
     "icp",
     "sampling_floor",
@@ -245,50 +245,6 @@ def hausdorff(a: Any, b: Any) -> float:
 # ------------------------------------------------------------ point to mesh
 
 
-def _segment_sqdist(p: np.ndarray, s0: np.ndarray, s1: np.ndarray) -> np.ndarray:
-    """Squared distance from points p to segments [s0, s1]; all (k, 3)."""
-    e = s1 - s0
-    ee = np.einsum("ij,ij->i", e, e)
-    t = np.einsum("ij,ij->i", p - s0, e) / np.where(ee > 0.0, ee, 1.0)
-    t = np.clip(t, 0.0, 1.0)
-    r = p - (s0 + t[:, None] * e)
-    return np.einsum("ij,ij->i", r, r)
-
-
-def _triangle_sqdist(p: np.ndarray, v0: np.ndarray, v1: np.ndarray, v2: np.ndarray) -> np.ndarray:
-    """Exact squared distance from points to triangles, paired row by row; all (k, 3).
-
-    The closest point is the orthogonal projection when it falls inside the
-    triangle, otherwise it lies on an edge: take the minimum of the projection
-    distance (where valid) and the three segment distances. Robust for
-    degenerate (zero-area) triangles, which reduce to their edges.
-    """
-    e0, e1 = v1 - v0, v2 - v0
-    n = np.cross(e0, e1)
-    nn = np.einsum("ij,ij->i", n, n)
-    w = p - v0
-    # barycentric coordinates of the projection (Cramer's rule on the 2x2 Gram system)
-    d00 = np.einsum("ij,ij->i", e0, e0)
-    d01 = np.einsum("ij,ij->i", e0, e1)
-    d11 = np.einsum("ij,ij->i", e1, e1)
-    d20 = np.einsum("ij,ij->i", w, e0)
-    d21 = np.einsum("ij,ij->i", w, e1)
-    ok = nn > 1e-300
-    den = np.where(ok, d00 * d11 - d01 * d01, 1.0)
-    s = (d11 * d20 - d01 * d21) / den
-    t = (d00 * d21 - d01 * d20) / den
-    inside = ok & (s >= 0.0) & (t >= 0.0) & (s + t <= 1.0)
-    plane = np.einsum("ij,ij->i", w, n) ** 2 / np.where(ok, nn, 1.0)
-    best = np.where(inside, plane, np.inf)
-    best = np.minimum(best, _segment_sqdist(p, v0, v1))
-    best = np.minimum(best, _segment_sqdist(p, v1, v2))
-    return np.minimum(best, _segment_sqdist(p, v2, v0))
-
-
-def _triangle_areas(tri: np.ndarray) -> np.ndarray:
-    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-
-
 def _sample_triangles(tri: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     from paramcad.errors import GeometryError
     from paramcad.sampling import sample_triangles
@@ -320,9 +276,40 @@ def sample_surface(vertices: Any, faces: Any, n: int, rng: np.random.Generator |
     return _sample_triangles(v[f], n, np.random.default_rng(rng))
 
 
-def point_to_surface(
-    points: Any, vertices: Any, faces: Any, *, n_samples: int | None = None, chunk: int = 1 << 20
-) -> np.ndarray:
+class MeshDistance:
+    """Exact unsigned distances from points to one triangle mesh, its tree built once.
+
+    libigl's axis-aligned bounding-box tree (``igl.AABB``, float64): the
+    distance to the nearest triangle, exact to the triangle (not to a sample);
+    zero-area triangles count as their edges. Build one per mesh and call it
+    for every batch of points (a B-Rep check asks the same mesh each round).
+
+    Parameters
+    ----------
+    vertices : (v, 3) float, mm
+    faces : (f, 3) int, indices into ``vertices``
+    """
+
+    def __init__(self, vertices: Any, faces: Any) -> None:
+        import igl
+
+        self.vertices = np.ascontiguousarray(as_points(vertices, "vertices"), dtype=np.float64)
+        self.faces = np.ascontiguousarray(_as_faces(faces, len(self.vertices)), dtype=np.int64)
+        self._tree = igl.AABB()
+        self._tree.init(self.vertices, self.faces)
+
+    def closest(self, points: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distances (n,) mm, nearest triangles (n,) int and nearest points (n, 3) mm."""
+        p = np.ascontiguousarray(as_points(points, "points"), dtype=np.float64)
+        sq, tri, near = self._tree.squared_distance(self.vertices, self.faces, p)
+        return np.sqrt(np.maximum(sq, 0.0)), np.asarray(tri, dtype=np.intp), near
+
+    def __call__(self, points: Any) -> np.ndarray:
+        """(n,) mm: ``min_T dist(p, T)`` over the mesh's triangles for (n, 3) mm points."""
+        return self.closest(points)[0]
+
+
+def point_to_surface(points: Any, vertices: Any, faces: Any) -> np.ndarray:
     """Exact unsigned distance from points to a triangle mesh.
 
     Parameters
@@ -330,72 +317,16 @@ def point_to_surface(
     points : (n, 3) float, mm
     vertices : (v, 3) float, mm
     faces : (f, 3) int, indices into ``vertices``
-    n_samples : int, optional
-        Surface samples for the pre-filter (default ``max(20_000, 4 f)``);
-        affects speed only, never the result.
-    chunk : int
-        Point-triangle pairs evaluated per vectorised block (memory bound).
 
     Returns
     -------
     (n,) float, mm: ``min_T dist(p, T)`` over all triangles, exact to the
-    triangle (not to a sample).
-
-    Notes
-    -----
-    1. An upper bound ``u(p) >= dist(p, mesh)``: distance to the nearest point
-       of a surface sample (vertices, centroids and an area sample), KD-tree.
-    2. Candidates: a triangle lies inside the sphere around its centroid ``c``
-       of radius ``r`` (farthest vertex), so ``dist(p, T) >= |p - c| - r``;
-       only triangles with ``|p - c| - r <= u(p)`` can be nearest. They are
-       found with one centroid KD-tree per radius class (powers of 2), so a few
-       long slivers do not widen the search for all the others, then pruned
-       with the tighter bound of the triangle's axis-aligned box.
-    3. Exact point-triangle distance on the candidate pairs, minimum per point.
+    triangle (not to a sample), by :class:`MeshDistance` (libigl's AABB tree;
+    on a 478,640-face mesh and 252,000 points 1.8 s against 11.2 s for
+    paramcad's earlier KD-tree candidate search, equal to 3e-14 mm).
+    Several batches against one mesh: build a :class:`MeshDistance` once.
     """
-    p = as_points(points, "points")
-    v = as_points(vertices, "vertices")
-    f = _as_faces(faces, len(v))
-    tri = v[f]  # (f, 3, 3)
-    nf = len(f)
-    rng = np.random.default_rng(0)
-    m = max(20_000, 4 * nf) if n_samples is None else _positive_int(n_samples, "n_samples")
-    centroid = tri.mean(axis=1)
-    samples = [v, centroid]
-    if _triangle_areas(tri).sum() > 0.0:
-        samples.append(_sample_triangles(tri, m, rng))
-    upper = _nn(_tree(np.concatenate(samples)), p)  # step 1
-    # rounding slack, relative to the coordinates: never drop the true nearest triangle
-    upper = upper * (1.0 + 1e-9) + 1e-9 * (np.abs(v).max() + np.abs(p).max() + 1e-3)
-
-    radius = np.linalg.norm(tri - centroid[:, None, :], axis=2).max(axis=1)
-    lo, hi = tri.min(axis=1), tri.max(axis=1)  # axis-aligned boxes, a tighter bound for slivers
-    rmin = max(float(radius[radius > 0].min()) if (radius > 0).any() else 1.0, 1e-12)
-    level = np.floor(np.log2(np.maximum(radius, rmin) / rmin)).astype(int)
-
-    best = np.full(len(p), np.inf)
-    for lv in np.unique(level):  # step 2, one radius class at a time
-        tid = np.flatnonzero(level == lv)
-        hits = _tree(centroid[tid]).query_ball_point(p, upper + radius[tid].max())
-        counts = np.fromiter(map(len, hits), dtype=np.intp, count=len(p))
-        total = int(counts.sum())
-        if total == 0:
-            continue
-        pi = np.repeat(np.arange(len(p)), counts)
-        ti = tid[np.fromiter(itertools.chain.from_iterable(hits), dtype=np.intp, count=total)]
-        del hits
-        for s in range(0, total, chunk):
-            pp, tt = pi[s : s + chunk], ti[s : s + chunk]
-            q = p[pp]
-            # lower bounds: bounding sphere, then bounding box; both <= dist(p, T)
-            keep = np.linalg.norm(q - centroid[tt], axis=1) - radius[tt] <= upper[pp]
-            pp, tt, q = pp[keep], tt[keep], q[keep]
-            gap = np.maximum(lo[tt] - q, 0.0) + np.maximum(q - hi[tt], 0.0)
-            keep = np.einsum("ij,ij->i", gap, gap) <= upper[pp] ** 2
-            pp, tt, q = pp[keep], tt[keep], q[keep]
-            d2 = _triangle_sqdist(q, tri[tt, 0], tri[tt, 1], tri[tt, 2])  # step 3
-            np.minimum.at(best, pp, d2)
-    return np.sqrt(best)
+    return MeshDistance(vertices, faces)(points)
 
 
 # ----------------------------------------------------------------------- ICP

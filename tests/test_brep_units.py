@@ -1087,8 +1087,8 @@ def test_border_curves_off_the_mesh_are_tightened_after_the_split_rounds(monkeyp
     real_b2m, real_fit = B.brep_to_mesh, B.fit_geometry
     seen: list[dict] = []
 
-    def fake_b2m(built, topo, areas, n):
-        d, per, per_edge = real_b2m(built, topo, areas, n)
+    def fake_b2m(built, topo, areas, n, distance=None):
+        d, per, per_edge = real_b2m(built, topo, areas, n, distance)
         per_edge = per_edge.copy()
         per_edge[0] = 1.0
         return d, per, per_edge

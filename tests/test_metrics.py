@@ -120,10 +120,25 @@ def test_point_to_surface_matches_bruteforce(rng, mesh):
     near = M.sample_surface(m.vertices, m.faces, 60, rng) + rng.normal(0, 0.3, (60, 3))
     far = rng.normal(0, 15, (30, 3))  # inside, outside and far away
     pts = np.vstack([near, far, m.vertices[:5]])
-    got = M.point_to_surface(pts, m.vertices, m.faces, n_samples=200)
+    got = M.point_to_surface(pts, m.vertices, m.faces)
     np.testing.assert_allclose(got, ref_point_to_surface(pts, m.vertices, m.faces), rtol=1e-7, atol=1e-9)
     # a distance to the surface is never more than to any point of it
     assert np.all(got <= M.one_sided_distance(pts, m.vertices) + 1e-12)
+
+
+def test_mesh_distance_reused_and_closest(rng):
+    """One tree, several batches: the same distances as the one-shot call; the nearest
+    triangle and point agree with the distance (|p - c| = d, c on that triangle)."""
+    m = trimesh.creation.icosphere(subdivisions=2, radius=5.0)
+    md = M.MeshDistance(m.vertices, m.faces)
+    for _ in range(2):
+        pts = rng.normal(0, 6, (40, 3))
+        d, tri, near = md.closest(pts)
+        np.testing.assert_allclose(d, ref_point_to_surface(pts, m.vertices, m.faces), rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(md(pts), M.point_to_surface(pts, m.vertices, m.faces), rtol=0, atol=0)
+        np.testing.assert_allclose(np.linalg.norm(pts - near, axis=1), d, atol=1e-9)
+        own = trimesh.triangles.closest_point(m.vertices[m.faces[tri]], pts)
+        np.testing.assert_allclose(own, near, atol=1e-9)
 
 
 def test_point_to_surface_degenerate_triangles(rng):

@@ -64,6 +64,7 @@ from paramcad.brep.cells import scale_normals
 from paramcad.brep.refine import facet_faces, facet_mask, refine_segmentation
 from paramcad.brep.segmentation import Segmentation, segment
 from paramcad.errors import GeometryError
+from paramcad.metrics import MeshDistance
 
 log = logging.getLogger("paramcad.brep")
 
@@ -133,6 +134,9 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
     topo = mesh_topology(v, f)
     t_validate = time.perf_counter() - t_start
     sec = {"segment": 0.0, "fit": 0.0, "assemble": 0.0, "check": 0.0}
+    t = time.perf_counter()
+    to_mesh = MeshDistance(topo.vertices, topo.faces)  # B-Rep -> mesh distances, one tree for every round
+    sec["check"] += time.perf_counter() - t
 
     t = time.perf_counter()
     seg = segment(topo, config)
@@ -300,7 +304,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         d_m2b, per_m2b, n_exact = mesh_to_brep(topo, seg, geo, built.surfaces, tol, cache=surface_cache)
         d_m2b, per_m2b, _ = mesh_to_faces(topo, seg, built.faces, d_m2b, tol)
         areas = np.bincount(seg.labels, weights=topo.areas, minlength=seg.n_patches)
-        d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples)
+        d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples, to_mesh)
         sec["check"] += time.perf_counter() - t
         m2b, b2m = (d_m2b, per_m2b), (d_b2m, per_b2m)
         log.info("round %d: solid %s, Hausdorff %.3f mm, %d faces over %.3g mm", rounds,
@@ -346,7 +350,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         if facet_rounds < config.facet_rounds and best[1] is not facet_base:  # not again when the last did no better
             bseg = facet_base = best[1]
             take, n_whole, n_part = _facet_choice(topo, bseg, best[4][0], np.maximum(best[4][1], best[5][1]),
-                                                  faceted, config, best[3].faces)
+                                                  faceted, config, best[3].faces, to_mesh)
             if len(take):
                 facet_rounds += 1
                 faceted[take] = True
@@ -394,7 +398,7 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
         else:
             built = healed
             areas = np.bincount(seg.labels, weights=topo.areas, minlength=seg.n_patches)
-            d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples)
+            d_b2m, per_b2m, per_edge = brep_to_mesh(built, topo, areas, config.check_samples, to_mesh)
             b2m = (d_b2m, per_b2m)
             log.info("the fitted solid is invalid in memory and valid read back from STEP: the read-back "
                      "solid is returned (Hausdorff %.3f mm)", float(max(m2b[0].max(), d_b2m.max())))
@@ -481,7 +485,7 @@ def _refine(
 
 def _facet_choice(
     topo: MeshTopology, seg: Segmentation, d_m2b: np.ndarray, per_patch: np.ndarray, faceted: np.ndarray,
-    config: BRepConfig, brep_faces: Any = None,
+    config: BRepConfig, brep_faces: Any = None, distance: MeshDistance | None = None,
 ) -> tuple[np.ndarray, int, int]:
     """The triangles the facet step makes plane faces: of each patch over the tolerance (the
     furthest over first; not the facets already made), all of them when it has at most
@@ -513,7 +517,7 @@ def _facet_choice(
         over_tri = fp[tri_d[fp] > tol]
         if not len(over_tri) and sample and brep_faces is not None:  # over from the B-Rep side: the triangles under it
             pts = face_points_over(brep_faces[p], topo, float(topo.areas[fp].sum()), float(topo.areas.sum()),
-                                   config.check_samples, tol)
+                                   config.check_samples, tol, distance)
             over_tri = fp[np.unique(cKDTree(topo.centroids[fp]).query(pts)[1])] if len(pts) else over_tri
         if not len(over_tri):  # over at an edge only: its curve, not a triangle, is what is off
             return over_tri

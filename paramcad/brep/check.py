@@ -28,7 +28,8 @@ Distances, both ways, on points of the actual OCCT geometry:
 * B-Rep -> mesh: a UV grid on every face, kept where ``IntTools_FClass2d``
   classifies it inside the face's wire, evaluated on the face's surface, plus
   points along every edge's 3D curve; each point's exact distance to the
-  triangle mesh by :func:`paramcad.metrics.point_to_surface`.
+  triangle mesh (:class:`paramcad.metrics.MeshDistance`, libigl's AABB tree,
+  built once per fit).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from paramcad.brep.assemble import BuiltSolid
 from paramcad.brep.fit import BARYCENTRIC, Geometry
 from paramcad.brep.mesh import MeshTopology
 from paramcad.brep.segmentation import Segmentation
+from paramcad.metrics import MeshDistance
 
 __all__ = [
     "HISTOGRAM_EDGES",
@@ -430,14 +432,16 @@ def _edge_points(edge: Any, n: int = 24) -> np.ndarray:
 
 
 def brep_to_mesh(
-    built: BuiltSolid, topo: MeshTopology, face_areas: np.ndarray, n_samples: int
+    built: BuiltSolid, topo: MeshTopology, face_areas: np.ndarray, n_samples: int,
+    distance: MeshDistance | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """B-Rep -> mesh distances of face and edge samples (module docstring).
 
+    ``distance``: the mesh's :class:`~paramcad.metrics.MeshDistance` when the caller keeps one
+    (its tree is built once for all rounds), else one is built here.
     Returns the distances (mm), the largest per face over the face's own UV
     samples (patch order) and the largest per edge over its curve samples.
     """
-    from paramcad.metrics import point_to_surface
 
     total = float(face_areas.sum())
     chunks: list[np.ndarray] = []
@@ -453,21 +457,20 @@ def brep_to_mesh(
         owner.append(np.full(len(pts), n_faces + e))
     pts = np.vstack(chunks)
     own = np.concatenate(owner)
-    d = point_to_surface(pts, topo.vertices, topo.faces)
+    d = (distance or MeshDistance(topo.vertices, topo.faces))(pts)
     per = np.zeros(n_faces + len(built.edges))
     np.maximum.at(per, own, d)
     return d, per[:n_faces], per[n_faces:]
 
 
 def face_points_over(
-    face: Any, topo: MeshTopology, face_area: float, total_area: float, n_samples: int, tolerance: float
+    face: Any, topo: MeshTopology, face_area: float, total_area: float, n_samples: int, tolerance: float,
+    distance: MeshDistance | None = None,
 ) -> np.ndarray:
     """(k, 3) mm: the UV samples of one face, as :func:`brep_to_mesh` takes them (``face_area`` of
     the patch's triangles against ``total_area`` of the mesh, ``n_samples`` in all), that lie
-    further than ``tolerance`` from the mesh."""
-    from paramcad.metrics import point_to_surface
-
+    further than ``tolerance`` from the mesh (``distance`` as in :func:`brep_to_mesh`)."""
     pts = _face_points(face, int(max(16, n_samples * face_area / total_area)))
     if not len(pts):
         return pts
-    return pts[point_to_surface(pts, topo.vertices, topo.faces) > tolerance]
+    return pts[(distance or MeshDistance(topo.vertices, topo.faces))(pts) > tolerance]
