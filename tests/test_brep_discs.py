@@ -45,6 +45,30 @@ def test_patch_stats_of_an_annulus_and_a_disc():
     assert patch_is_disc(topo, lab2)[1]
 
 
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10_000), st.integers(3, 40))
+def test_patch_stats_of_some_patches_equal_those_of_all(seed, n_seeds):
+    """Figures for a subset of the patches (what a refinement tests) are those of the full
+    computation on that subset; nearest-seed labels on a torus give annuli, pinched and
+    disconnected patches as well as discs (the loop count of a pinched patch is not compared)."""
+    from scipy.spatial import cKDTree
+
+    topo = _torus_topo(24, 10)
+    rng = np.random.default_rng(seed)
+    c = topo.vertices[topo.faces].mean(axis=1)
+    lab = cKDTree(c[rng.choice(len(c), n_seeds, replace=False)]).query(c)[1]
+    full = patch_stats(topo, lab)
+    sub = rng.choice(n_seeds, max(1, n_seeds // 3), replace=False)
+    part = patch_stats(topo, lab, sub)
+    for k in ("faces", "chi", "pinched", "boundary"):
+        assert np.array_equal(part[k][sub], full[k][sub]), k
+    plain = sub[~full["pinched"][sub]]
+    assert np.array_equal(part["loops"][plain], full["loops"][plain])
+    assert np.array_equal(patch_is_disc(topo, lab, sub)[sub], patch_is_disc(topo, lab)[sub])
+    rest = np.setdiff1d(np.arange(n_seeds), sub)
+    assert not patch_is_disc(topo, lab, sub)[rest].any() and (part["faces"][rest] == 0).all()
+
+
 def test_peel_cuts_an_annulus_into_discs():
     topo = _torus_topo()
     band = _ring_band(topo)

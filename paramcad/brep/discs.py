@@ -21,15 +21,15 @@ from paramcad.brep.mesh import MeshTopology
 __all__ = ["half_edges", "label_components", "patch_stats", "patch_is_disc", "peel_discs"]
 
 
-def half_edges(topo: MeshTopology, labels: np.ndarray) -> tuple[int, int, np.ndarray, np.ndarray,
-                                                                  np.ndarray, np.ndarray]:
-    """Flattened half-edges a -> b of every face: (nv, patches, a, b, twin face, label of the face)."""
-    nf = len(topo.faces)
-    fi = np.repeat(np.arange(nf), 3)
-    a = topo.faces.reshape(-1)
-    b = topo.faces[:, [1, 2, 0]].reshape(-1)
-    g = topo.twin_face.reshape(-1)
-    return len(topo.vertices), int(labels.max()) + 1, a, b, g, labels[fi]
+def half_edges(topo: MeshTopology, labels: np.ndarray, faces: np.ndarray | None = None
+               ) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Flattened half-edges a -> b of every face (or of the face ids ``faces``):
+    (nv, patches, a, b, twin face, label of the face)."""
+    tri, twin = (topo.faces, topo.twin_face) if faces is None else (topo.faces[faces], topo.twin_face[faces])
+    fl = labels if faces is None else labels[faces]
+    a = tri.reshape(-1)
+    b = tri[:, [1, 2, 0]].reshape(-1)
+    return len(topo.vertices), int(labels.max()) + 1, a, b, twin.reshape(-1), np.repeat(fl, 3)
 
 
 def label_components(topo: MeshTopology, labels: np.ndarray) -> np.ndarray:
@@ -42,11 +42,19 @@ def label_components(topo: MeshTopology, labels: np.ndarray) -> np.ndarray:
     return connected_components(graph, directed=False)[1]
 
 
-def patch_stats(topo: MeshTopology, labels: np.ndarray) -> dict[str, np.ndarray]:
-    """Per patch: faces, chi, boundary loops, pinched; vectorised over all patches."""
-    nv, p, a, b, g, lab = half_edges(topo, labels)
+def patch_stats(topo: MeshTopology, labels: np.ndarray, patches: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Per patch (P,): faces, chi, boundary loops, pinched, boundary half-edges; vectorised over
+    all patches, or over the patch ids ``patches`` only (a patch's figures depend on its own
+    faces alone; the others read 0 faces, no loop). The loop count of a pinched patch depends
+    on how its boundary is paired at the pinched vertex (it is no disc either way)."""
+    faces = None
+    if patches is not None:
+        want = np.zeros(int(labels.max()) + 1, dtype=bool)
+        want[np.asarray(patches, dtype=np.int64)] = True
+        faces = np.flatnonzero(want[labels])
+    nv, p, a, b, g, lab = half_edges(topo, labels, faces)
     bnd = lab != labels[g]
-    n_f = np.bincount(labels, minlength=p)
+    n_f = np.bincount(lab[::3], minlength=p)
     n_b = np.bincount(lab[bnd], minlength=p)
     n_e = (3 * n_f + n_b) // 2
     pv = np.unique(lab * nv + a)
@@ -67,15 +75,18 @@ def patch_stats(topo: MeshTopology, labels: np.ndarray) -> dict[str, np.ndarray]
     loops = np.zeros(p, dtype=np.int64)
     if len(key):
         gr = coo_matrix((np.ones(int(ok.sum())), (hb[ok], order[pos[ok]])), shape=(len(key), len(key)))
-        _, comp = connected_components(gr, directed=False)
-        pairs = np.unique(np.column_stack([bl, comp]), axis=0)
-        loops = np.bincount(pairs[:, 0], minlength=p)
+        n_comp, comp = connected_components(gr, directed=False)
+        # one loop a (patch, component) pair; a loop lies in one patch, so its first label is its patch
+        first = np.full(n_comp, -1, dtype=np.int64)
+        first[comp[::-1]] = bl[::-1]
+        loops = np.bincount(first, minlength=p)
     return {"faces": n_f, "chi": chi, "loops": loops, "pinched": pinched, "boundary": n_b}
 
 
-def patch_is_disc(topo: MeshTopology, labels: np.ndarray) -> np.ndarray:
-    """(P,) bool: the patch is a topological disc (connected patches assumed)."""
-    s = patch_stats(topo, labels)
+def patch_is_disc(topo: MeshTopology, labels: np.ndarray, patches: np.ndarray | None = None) -> np.ndarray:
+    """(P,) bool: the patch is a topological disc (connected patches assumed); with ``patches``
+    only those are tested (the others read False)."""
+    s = patch_stats(topo, labels, patches)
     return (s["chi"] == 1) & (s["loops"] == 1) & ~s["pinched"] & (s["boundary"] > 0)
 
 

@@ -213,7 +213,7 @@ def dissolve_patches(
         for r in cand[np.lexsort((-cnt, held, prim[cand] >= 0))]:
             trial = labels.copy()
             trial[faces] = r
-            if patch_is_disc(topo, trial)[r] and (prim[r] >= 0 or not len(folded_patches(topo, trial, [r]))):
+            if patch_is_disc(topo, trial, [r])[r] and (prim[r] >= 0 or not len(folded_patches(topo, trial, [r]))):
                 locked[trial == r] = True  # else the disc loop splits it again by its normal spread
                 labels = trial
                 if prim[r] >= 0 and prim[r] != prim[q]:
@@ -322,7 +322,11 @@ def enforce_discs(
         labels, prim = merge_small(topo, labels, prim, primitives, config, locked=locked)
         labels, prim = split_components(topo, labels, prim)
         p = len(prim)
-        disc = patch_is_disc(topo, labels)
+        # a refinement tests the patches that hold an active face; the others are accepted below
+        holding = None if active is None else patches_holding(labels, active, p)
+        disc = patch_is_disc(topo, labels, None if holding is None else np.flatnonzero(holding))
+        if holding is not None:
+            disc[~holding] = True
         spread = _normal_spread_ok(topo, labels, p, config, normals)
         n_f = np.bincount(labels, minlength=p)
         first = np.full(p, len(labels))
@@ -339,8 +343,8 @@ def enforce_discs(
         if locked.any():  # peeled pieces are discs; their normal spread is what the cut left
             hopeless[labels[locked]] = True
         ok = disc & (spread | (prim >= 0) | hopeless)
-        if active is not None:
-            ok |= ~patches_holding(labels, active, p)
+        if holding is not None:
+            ok |= ~holding
         bad = np.flatnonzero(~ok)
         cyl = [q for q in range(p) if prim[q] >= 0 and isinstance(primitives[prim[q]], Cylinder) and ok[q]]
         if cyl:
