@@ -121,12 +121,16 @@ def merge_small(
     fi = np.repeat(np.arange(len(labels)), 3)
     la, lb = labels[fi], labels[topo.twin_face.reshape(-1)]
     m = la != lb
-    pairs, cnt = np.unique(np.column_stack([la[m], lb[m]]), axis=0, return_counts=True)
+    # (patch, neighbour) pairs and their shared edges, sorted by patch (one 1-D key, not a 2-D unique)
+    key, cnt = np.unique(la[m].astype(np.int64) * p + lb[m], return_counts=True)
+    pa, pb = key // p, key % p
+    start = np.searchsorted(pa, np.arange(p + 1))
     target = np.arange(p)
     tol = config.analytic_fraction * config.tolerance
     for q in np.flatnonzero(small)[np.argsort(n_f[small])]:
-        rows = (pairs[:, 0] == q) & ~held[pairs[:, 1]]
-        nb, c = pairs[rows, 1], cnt[rows]
+        nb, c = pb[start[q] : start[q + 1]], cnt[start[q] : start[q + 1]]
+        keep = ~held[nb]
+        nb, c = nb[keep], c[keep]
         if len(nb) == 0:
             continue
         score = c.astype(np.float64) + 1e-3 * n_f[nb] / max(n_f.max(), 1)
