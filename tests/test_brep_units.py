@@ -1105,3 +1105,25 @@ def test_border_curves_off_the_mesh_are_tightened_after_the_split_rounds(monkeyp
     r = fit_brep(v, f, config)
     assert [lv.get(0) for lv in seen] == expected  # border 0: smooth, tight, the chain
     assert r.report.rounds == edge_rounds and r.report.edges_over_tolerance >= 1
+
+
+def test_chain_neighbourhood_projects_onto_its_nearest_triangle():
+    """ChainNeighbourhood.project: the closest point over all its triangles (brute force with
+    trimesh's closest_point), and on a flat patch the foot point (x, y, 0) inside it."""
+    import trimesh
+
+    from paramcad.brep.chain_surface import ChainNeighbourhood
+
+    m = trimesh.creation.icosphere(subdivisions=2, radius=10.0)
+    tri = np.asarray(m.vertices)[np.asarray(m.faces)][:120]
+    hood = ChainNeighbourhood(tri, tri[:5, 0], np.tile([0.0, 0.0, 1.0], (5, 1)))
+    x = np.random.default_rng(7).normal(0, 8, (30, 3))
+    got = hood.project(x)
+    every = trimesh.triangles.closest_point(np.repeat(tri, len(x), axis=0), np.tile(x, (len(tri), 1)))
+    every = every.reshape(len(tri), len(x), 3)
+    want = every[np.linalg.norm(every - x[None], axis=2).argmin(axis=0), np.arange(len(x))]
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    square = np.array([[[0, 0, 0], [10, 0, 0], [10, 10, 0]], [[0, 0, 0], [10, 10, 0], [0, 10, 0]]], float)
+    flat = ChainNeighbourhood(square, square[0], np.tile([0.0, 0.0, 1.0], (3, 1)))
+    np.testing.assert_allclose(flat.project(np.array([[3.0, 4.0, 2.5], [12.0, 5.0, -1.0]])),
+                               [[3.0, 4.0, 0.0], [10.0, 5.0, 0.0]], atol=1e-12)

@@ -4,8 +4,9 @@ A border curve between two free-form patches is fitted to its chain of mesh
 vertices, sampled, moved onto "the surface" and refitted
 (:func:`paramcad.brep.borders._fit_border`). That surface is the mesh itself:
 the triangles within two rings of the chain, and a point moves to its
-closest point on them (``trimesh.triangles.closest_point``, among the
-``candidates`` triangles with the nearest centroids).
+closest point on them (libigl's ``point_mesh_squared_distance``, exact over all
+of them; until session 27 trimesh's ``closest_point`` among the 24 triangles
+with the nearest centroids, 4.5 times slower on 25 points and 250 triangles).
 
 Why the mesh and not a smooth stand-in: the first version moved the samples
 onto ONE least-squares cubic height field of the chain's neighbourhood (a
@@ -42,29 +43,22 @@ def vertex_neighbours(topo: MeshTopology) -> tuple[np.ndarray, np.ndarray]:
 class ChainNeighbourhood:
     """Triangles around a chain and the chain's vertex normals.
 
-    triangles : (T, 3, 3) mm; centroids : (T, 3); stations : (m, 3) the chain's
-    vertices; normals : (m, 3) their unit vertex normals; candidates : how many
-    triangles (nearest centroids first) a projection tests.
+    triangles : (T, 3, 3) mm; stations : (m, 3) the chain's
+    vertices; normals : (m, 3) their unit vertex normals.
     """
 
     triangles: np.ndarray = field(repr=False)
-    centroids: np.ndarray = field(repr=False)
     stations: np.ndarray = field(repr=False)
     normals: np.ndarray = field(repr=False)
-    candidates: int = 24
 
     def project(self, x: np.ndarray) -> np.ndarray:
         """(n, 3): the closest points on the triangles to the points x (n, 3), mm."""
-        from trimesh.triangles import closest_point
+        import igl
 
-        x = np.asarray(x, dtype=np.float64)
-        k = min(self.candidates, len(self.triangles))
-        d2 = ((x[:, None, :] - self.centroids[None, :, :]) ** 2).sum(-1)
-        near = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < len(self.triangles) else np.tile(
-            np.arange(k), (len(x), 1))
-        cp = closest_point(self.triangles[near].reshape(-1, 3, 3), np.repeat(x, k, axis=0)).reshape(len(x), k, 3)
-        best = ((cp - x[:, None, :]) ** 2).sum(-1).argmin(axis=1)
-        return cp[np.arange(len(x)), best]
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        t = len(self.triangles)
+        v = np.ascontiguousarray(self.triangles.reshape(-1, 3))
+        return igl.point_mesh_squared_distance(x, v, np.arange(3 * t, dtype=np.int64).reshape(t, 3))[2]
 
     def normal_at(self, x: np.ndarray) -> np.ndarray:
         """(n, 3) the unit vertex normal of the nearest chain vertex to each point x."""
@@ -95,5 +89,5 @@ def chain_neighbourhood(
         near = np.union1d(near, front)
     faces = np.unique(np.concatenate([topo.faces_of_vertex(int(c)) for c in near]))
     tri = topo.vertices[topo.faces[faces]].astype(np.float64)
-    return ChainNeighbourhood(tri, tri.mean(axis=1), topo.vertices[vid].astype(np.float64),
+    return ChainNeighbourhood(tri, topo.vertices[vid].astype(np.float64),
                               np.asarray(vertex_normals, dtype=np.float64)[vid])
