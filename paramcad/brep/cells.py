@@ -123,12 +123,17 @@ def geodesic_kmeans(
     graph = coo_matrix((w[m], (local[f[m]], local[g[m]])), shape=(len(faces), len(faces))).tocsr()
     cen = topo.centroids[faces]
     area = topo.areas[faces]
-    groups = np.unique(group)
+    groups, inverse = np.unique(group, return_inverse=True)
+    # the faces of every group, once (a scan of all faces per group and seeding round was
+    # 10.5 s of a 2,048-point knob's B-Rep, with hundreds of groups in a refinement)
+    by_group = np.argsort(inverse, kind="stable")
+    members = dict(zip((int(q) for q in groups),
+                       np.split(by_group, np.cumsum(np.bincount(inverse, minlength=len(groups)))[:-1])))
     # first seed: the face nearest the area-weighted centroid of its group
     seeds: list[int] = []
     want = {int(q): max(1, int(k_of_group.get(int(q), 1))) for q in groups}
     for q in groups:
-        idx = np.flatnonzero(group == q)
+        idx = members[int(q)]
         c = (cen[idx] * area[idx, None]).sum(axis=0) / area[idx].sum()
         seeds.append(int(idx[np.argmin(np.linalg.norm(cen[idx] - c, axis=1))]))
     have = {int(q): 1 for q in groups}
@@ -139,7 +144,7 @@ def geodesic_kmeans(
             q = int(q)
             if have[q] >= want[q]:
                 continue
-            idx = np.flatnonzero(group == q)
+            idx = members[q]
             dq = dist[idx]
             if not np.isfinite(dq).any() or dq.max() <= 0:
                 have[q] = want[q]
