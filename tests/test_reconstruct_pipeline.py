@@ -244,11 +244,16 @@ def test_a_torn_thin_wall_is_meshed_again_with_stronger_screening(monkeypatch):
     assert m.report["retry"]["kept"] == "retry" and m.report["retry"]["point_weight"] == 1.0
     assert "coverage" in m.report["retry"]["first"]["failed"] and m.report["retry"]["first"]["coverage_far_share"] > 0.05
     assert not m.report["checks"]["failed"]
-    # without the retry (the default) the tear is a clear error naming the check
+    # without a retry the tear is a clear error naming the check (the default's finer-octree
+    # retry tears here too: this stand-in tears at the paper's weight whatever the octree)
+    calls.clear()
+    with pytest.raises(GeometryError, match="coverage"):
+        reconstruct_mesh(pts, ReconstructConfig(poisson=PoissonConfig(retry_samples_per_node=None)))
+    assert calls == [0.001]
     calls.clear()
     with pytest.raises(GeometryError, match="coverage"):
         reconstruct_mesh(pts)
-    assert calls == [0.001]
+    assert calls == [0.001, 0.001]
 
 
 def test_a_retry_that_fails_too_keeps_the_first_mesh_and_says_so(monkeypatch):
@@ -264,3 +269,35 @@ def test_a_retry_that_fails_too_keeps_the_first_mesh_and_says_so(monkeypatch):
     m = reconstruct_mesh(_sphere_cloud(), cfg)
     assert calls == [0.001, 4.0] and m.report["retry"]["kept"] == "first"
     assert "coverage" in m.report["retry"]["failed"] and "coverage" in m.report["checks"]["failed"]
+
+
+def test_a_torn_thin_wall_is_meshed_again_on_a_finer_octree(monkeypatch):
+    """retry_samples_per_node: the retry runs at that samples-per-node (the weight unchanged)."""
+    import trimesh
+
+    import paramcad.reconstruct as rc
+    from paramcad.reconstruct import ReconstructConfig, reconstruct_mesh
+    from paramcad.reconstruct.config import PoissonConfig
+
+    calls: list[tuple[float, float]] = []
+
+    def fake(points, normals, depth=12, point_weight=0.001, samples_per_node=1.5):
+        calls.append((point_weight, samples_per_node))
+        s = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
+        v, f = np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)
+        if samples_per_node == 1.5:  # torn at the default octree
+            v[:, 2] = np.minimum(v[:, 2], 18.0)
+        return v, f
+
+    monkeypatch.setattr(rc, "screened_poisson", fake)
+    m = reconstruct_mesh(_sphere_cloud(), ReconstructConfig(poisson=PoissonConfig(retry_samples_per_node=1.0)))
+    assert calls == [(0.001, 1.5), (0.001, 1.0)]
+    r = m.report["retry"]
+    assert r["kept"] == "retry" and r["samples_per_node"] == 1.0 and "point_weight" not in r
+    assert r["first"]["samples_per_node"] == 1.5 and "coverage" in r["first"]["failed"]
+    assert not m.report["checks"]["failed"]
+    # a retry setting equal to the first run's is no retry: the tear is the error
+    calls.clear()
+    with pytest.raises(GeometryError, match="coverage"):
+        reconstruct_mesh(_sphere_cloud(), ReconstructConfig(poisson=PoissonConfig(retry_samples_per_node=1.5)))
+    assert calls == [(0.001, 1.5)]

@@ -216,6 +216,8 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     handles = mesh.report.get("handles")
     if isinstance(handles, dict):  # the genus Poisson gave, before small handles were cut
         rec["mesh_genus_poisson"] = handles["genus_before"]
+    if "retry" in mesh.report:  # the coverage check failed once: the retry's settings and which mesh was kept
+        rec["mesh_retry"] = {k: x for k, x in mesh.report["retry"].items() if k != "first"}
     rec["mesh_to_truth"] = _surface_distance(mesh.vertices, mesh.faces, gt_v, gt_f, seed)
     rec["truth_to_mesh"] = _surface_distance(gt_v, gt_f, mesh.vertices, mesh.faces, seed)
     # the mesh itself: Poisson is not bit-repeatable, so a B-Rep case is rerun from this file

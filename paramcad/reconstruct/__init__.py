@@ -134,8 +134,9 @@ def reconstruct_mesh(
     kinked faces before / after, steps, vertices moved, largest move in mm; guard:
     intersecting pairs found and vertices reverted), ``checks`` (see
     :func:`mesh_report`), ``seconds`` (per sub-stage and ``total``), and ``retry`` where the
-    coverage check failed and the stage ran again at ``poisson.retry_point_weight`` (which
-    result was kept, the other's failed checks and far share).
+    coverage check failed and the stage ran again at ``poisson.retry_point_weight`` and / or
+    ``retry_samples_per_node`` (those settings, which result was kept, the other's failed checks
+    and far share).
 
     Raises PointCloudError for an empty, non-finite, wrongly shaped or too
     small cloud; GeometryError when a final check fails (with
@@ -285,19 +286,22 @@ def reconstruct_mesh(
     report["n_vertices"] = int(v.shape[0])
     report["n_faces"] = int(f.shape[0])
     seconds["total"] = time.perf_counter() - t_all
-    if "coverage" in rep["failed"] and pc.retry_point_weight is not None and pc.retry_point_weight != pc.point_weight:
+    redo = {k: x for k, x in (("point_weight", pc.retry_point_weight), ("samples_per_node", pc.retry_samples_per_node))
+            if x is not None and x != getattr(pc, k)}
+    if "coverage" in rep["failed"] and redo:
         # Poisson tore a thin wall (a 2,048-point hub cap: 5.8 % of the points > 6 spacings from the
-        # mesh at the paper's weight 0.001, 0.6 % at 1): once more with stronger screening (opt-in)
-        retry = replace(config, poisson=replace(pc, point_weight=pc.retry_point_weight, retry_point_weight=None),
+        # mesh at the paper's weight 0.001, 0.6 % at 1): once more with stronger screening or a finer
+        # octree (opt-in)
+        retry = replace(config, poisson=replace(pc, **redo, retry_point_weight=None, retry_samples_per_node=None),
                         checks=replace(cc, raise_on_failure=False))
         second = reconstruct_mesh(points, retry, normals=normals, targets=targets)
         first = {"failed": list(rep["failed"]), "coverage_far_share": rep["coverage"]["far_share"],
-                 "point_weight": pc.point_weight, "seconds": seconds["total"]}
+                 "point_weight": pc.point_weight, "samples_per_node": pc.samples_per_node, "seconds": seconds["total"]}
         if not second.report["checks"]["failed"]:
-            second.report["retry"] = {"first": first, "point_weight": pc.retry_point_weight, "kept": "retry"}
+            second.report["retry"] = {"first": first, **redo, "kept": "retry"}
             second.report["seconds"]["total"] += seconds["total"]
             return second
-        report["retry"] = {"point_weight": pc.retry_point_weight, "kept": "first",
+        report["retry"] = {**redo, "kept": "first",
                            "failed": list(second.report["checks"]["failed"]),
                            "coverage_far_share": second.report["checks"]["coverage"]["far_share"]}
     if cc.raise_on_failure:
