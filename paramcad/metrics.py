@@ -1,7 +1,8 @@
 """Point-cloud and point-to-mesh metrics: Chamfer, Hausdorff, ICP, sampling floor.
 
 Pure functions over numpy arrays. A point cloud is an ``(n, 3) float`` array in
-mm; nearest neighbours come from ``scipy.spatial.cKDTree``. The differentiable
+mm; nearest neighbours come from ``scipy.spatial.cKDTree``, point-to-mesh
+distances from libigl's AABB tree (:class:`MeshDistance`). The differentiable
 torch versions live in :mod:`paramcad.metrics_torch` and are re-exported here
 lazily (``from paramcad.metrics import chamfer_torch`` works, but
 ``import paramcad.metrics`` does not import torch).
