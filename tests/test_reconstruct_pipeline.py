@@ -244,15 +244,16 @@ def test_a_torn_thin_wall_is_meshed_again_with_stronger_screening(monkeypatch):
     assert m.report["retry"]["kept"] == "retry" and m.report["retry"]["point_weight"] == 1.0
     assert "coverage" in m.report["retry"]["first"]["failed"] and m.report["retry"]["first"]["coverage_far_share"] > 0.05
     assert not m.report["checks"]["failed"]
-    # without a retry the tear is a clear error naming the check (the default's finer-octree
-    # retry tears here too: this stand-in tears at the paper's weight whatever the octree)
-    calls.clear()
-    with pytest.raises(GeometryError, match="coverage"):
-        reconstruct_mesh(pts, ReconstructConfig(poisson=PoissonConfig(retry_samples_per_node=None)))
-    assert calls == [0.001]
+    # without the retry (the default) the tear is a clear error naming the check
     calls.clear()
     with pytest.raises(GeometryError, match="coverage"):
         reconstruct_mesh(pts)
+    assert calls == [0.001]
+    # the finer-octree retry alone tears here too (this stand-in tears at the paper's weight
+    # whatever the octree): the first mesh stays, and so does the error
+    calls.clear()
+    with pytest.raises(GeometryError, match="coverage"):
+        reconstruct_mesh(pts, ReconstructConfig(poisson=PoissonConfig(retry_samples_per_node=1.0)))
     assert calls == [0.001, 0.001]
 
 

@@ -102,9 +102,9 @@ class PoissonConfig:
     # the cloud (the coverage check; Poisson tore a thin wall), the stage runs again from the Poisson step
     # with this screening weight and keeps the retry if it passes every check. Off: the retries measured
     # passed the checks with spurious surface or handles (docs/reconstruct.md, "Checks")
-    retry_samples_per_node: float | None = 1.0  # ours (session 27): the same retry at this samples-per-node
-    # (with the weight above where that is set too), on by default: a finer octree kept the three torn
-    # meshes measured whole and no farther from the part than the torn ones (docs/reconstruct.md, "Checks")
+    retry_samples_per_node: float | None = None  # ours, opt-in (1.0 tried): the same retry at this
+    # samples-per-node (with the weight above where that is set too): a finer octree. Off: on a hub cap the
+    # retry passed every check with sheets the part lacks (docs/reconstruct.md, "Checks")
 
 
 @dataclass(frozen=True)
