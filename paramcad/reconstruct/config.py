@@ -99,9 +99,10 @@ class PoissonConfig:
     keep_largest: bool = True     # keep the largest connected component
     close_holes_max: int = 64     # ours: fill holes of <= 64 boundary vertices (0 = off)
     retry_point_weight: float | None = None  # ours, opt-in (1.0 tried): where the final mesh misses part of
-    # the cloud (the coverage check; Poisson tore a thin wall), the stage runs again from the Poisson step
-    # with this screening weight and keeps the retry if it passes every check. Off: the retries measured
-    # passed the checks with spurious surface or handles (docs/reconstruct.md, "Checks")
+    # the cloud (the coverage check; Poisson tore a thin wall), the whole stage runs again on the same points
+    # (its steps before Poisson are deterministic and cheap, so they repeat) with this screening weight
+    # and keeps the retry if it passes every check. Off: the retries measured passed the checks with
+    # spurious surface or handles (docs/reconstruct.md, "Checks")
     retry_samples_per_node: float | None = None  # ours, opt-in (1.0 tried): the same retry at this
     # samples-per-node (with the weight above where that is set too): a finer octree. Off: on a hub cap the
     # retry passed every check with sheets the part lacks (docs/reconstruct.md, "Checks")
