@@ -1107,6 +1107,40 @@ def test_border_curves_off_the_mesh_are_tightened_after_the_split_rounds(monkeyp
     assert r.report.rounds == edge_rounds and r.report.edges_over_tolerance >= 1
 
 
+def test_border_curves_are_refit_past_the_round_budget_when_only_they_are_over(monkeypatch):
+    """With every face within the tolerance of a valid solid and only a border curve over, the
+    curve takes its next escalation levels even with no round left (``edge_rounds=0``): two
+    rounds at most, since the levels stop at the chain (level 2). A 2,048-point hub cap ended at
+    0.0505 mm with one curve over and its edge rounds used up before the facet step."""
+    import paramcad.brep as B
+
+    real_b2m, real_m2f, real_fit = B.brep_to_mesh, B.mesh_to_faces, B.fit_geometry
+    seen: list[dict] = []
+
+    def fake_b2m(built, topo, areas, n, distance=None):
+        d, per, per_edge = real_b2m(built, topo, areas, n, distance)
+        per_edge = np.zeros_like(per_edge)
+        per_edge[0] = 1.0
+        return np.minimum(d, 0.0), np.zeros_like(per), per_edge
+
+    def fake_m2f(topo, seg, faces, d, tol):
+        d, per, rest = real_m2f(topo, seg, faces, d, tol)
+        return np.zeros_like(d), np.zeros_like(per), rest
+
+    def spy_fit(topo, seg, config, edge_levels=None, cache=None):
+        seen.append(dict(edge_levels or {}))
+        return real_fit(topo, seg, config, edge_levels=edge_levels, cache=cache)
+
+    monkeypatch.setattr(B, "brep_to_mesh", fake_b2m)
+    monkeypatch.setattr(B, "mesh_to_faces", fake_m2f)
+    monkeypatch.setattr(B, "fit_geometry", spy_fit)
+    v, f = _icosphere(3)
+    config = dataclasses.replace(SMALL, max_rounds=0, edge_rounds=0, step_check=False, facet_rounds=0)
+    r = fit_brep(v, f, config)
+    assert [lv.get(0) for lv in seen] == [None, 1, 2]
+    assert r.report.rounds == 2
+
+
 def test_chain_neighbourhood_projects_onto_its_nearest_triangle():
     """ChainNeighbourhood.project: the closest point over all its triangles (brute force with
     trimesh's closest_point), and on a flat patch the foot point (x, y, 0) inside it."""

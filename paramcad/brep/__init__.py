@@ -337,9 +337,17 @@ def fit_brep(vertices: Any, faces: Any, config: BRepConfig = DEFAULT_BREP_CONFIG
                 h_prev, n_miss_prev = h, n_miss
                 continue
         # edges off the mesh: same patches, tighter curves (then the chain itself)
-        # (``edge_rounds`` more once the split rounds are used up: they refit the curves only)
+        # (``edge_rounds`` more once the split rounds are used up: they refit the curves only;
+        # and whatever the budget when the curves are all that is over -- every face within the
+        # tolerance of a valid solid -- since the levels stop at 2 that is two rounds at most:
+        # a 2,048-point hub cap (seed 4009) ended at 0.0505 mm with one 4 mm curve over, its
+        # edge rounds taken before the facet step made the faces meet)
         edges = [int(b) for b in np.flatnonzero(per_edge > tol) if levels.get(int(b), 0) < 2]
-        if edges and (rounds - repairs < config.max_rounds or late_edge_rounds < config.edge_rounds):
+        finishing = not bad_faces and n_miss == 0
+        if edges and (rounds - repairs < config.max_rounds or late_edge_rounds < config.edge_rounds or finishing):
+            if finishing and rounds - repairs >= config.max_rounds and late_edge_rounds >= config.edge_rounds:
+                log.info("round %d: only %d border curves are over the tolerance: refit past the round budget",
+                         rounds, len(edges))
             late_edge_rounds += int(rounds - repairs >= config.max_rounds)
             rounds += 1
             for b in edges:

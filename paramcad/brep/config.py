@@ -85,6 +85,8 @@ class BRepConfig:
         escalation level of ``_fit_border``) after ``max_rounds`` is used up. Before session
         23 none: a 25,000-point knob (seed 4005) ended at 0.0546 mm with no face over the
         tolerance, only border curves, its rounds taken by the splits and the facet step.
+        When the curves are all that is over (every face of a valid solid within the
+        tolerance) they are refit past this budget too: two rounds at most (levels stop at 2).
     repair_rounds : further rounds that split faces BRepCheck rejects, or merge them
         into a neighbour (a valid solid comes first: on a 2,048-point device shell the
         rounds for the tolerance used up ``max_rounds`` while the repairs had taken 12
