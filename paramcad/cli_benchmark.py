@@ -8,7 +8,8 @@ import importlib
 __all__ = ["register", "BENCHMARK_MODULES"]
 
 # Each module has ``register(subparsers)`` adding one ``paramcad benchmark <topic>``.
-BENCHMARK_MODULES: tuple[str, ...] = ("paramcad.benchmarks.generate", "paramcad.benchmarks.semantics",
+BENCHMARK_MODULES: tuple[str, ...] = ("paramcad.benchmarks.generate", "paramcad.benchmarks.generate_speed",
+                                     "paramcad.benchmarks.semantics",
                                      "paramcad.benchmarks.reconstruct", "paramcad.benchmarks.reconstruct_combine")
 
 

@@ -59,3 +59,35 @@ def test_speed_table_has_a_row_for_the_tracked_mirror_plane():
     assert f"| 1 | 200 | every step | – | {full['seconds']:.2f} | – | – | – |" in text
     assert f"| 1 | 200 | every step, plane tracked ({TRACKED_REFRESH}) | – | 12.35 | – | – | – |" in text
     assert "| 1 | 50 | every step, plane tracked" in text  # not measured there: dashes
+
+
+def test_speed_benchmark_times_the_shipped_model_and_writes_its_table(tmp_path):
+    """``paramcad benchmark generate-speed`` on one small cell: every timed row is a positive
+    duration, the corrected rows (length with the plane searched and tracked, all six) are there,
+    and the table, JSON (with where it ran) and plot are written."""
+    import json
+
+    from paramcad.benchmarks.generate_speed import TRACKED_REFRESH, run_speed_benchmark
+
+    res = run_speed_benchmark(tmp_path, threads=(1,), repeats=2, steps=(20,), points=(1000,))
+    rows = res["rows"]
+    off = [r for r in rows if not r["correction"]]
+    assert [(r["steps"], r["points"], len(r["all"])) for r in off] == [(20, 1000, 2)]
+    corr = {(r["request"], r["plane_refresh"]) for r in rows if r["correction"]}
+    assert corr == {("length", None), ("length", TRACKED_REFRESH), ("six", TRACKED_REFRESH)}
+    assert all(r["seconds"] > 0 for r in rows)
+    md = (tmp_path / "speed.md").read_text()
+    assert f"| 1 | 20 | off | {off[0]['seconds']:.2f} | – | – | – | – |" in md
+    assert f"| 1 | 20 | every step, all six given, plane tracked ({TRACKED_REFRESH}) | – |" in md
+    assert "| 1 | 200 | off | – | – | – | – | – |" in md  # not measured: dashes
+    saved = json.loads((tmp_path / "speed.json").read_text())
+    assert saved["rows"] == json.loads(json.dumps(rows)) and saved["run"]["code"]["version"]
+    assert (tmp_path / "speed.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_speed_benchmark_command_rejects_a_thread_count_below_one(capsys):
+    from paramcad.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["benchmark", "generate-speed", "--threads", "0"])
+    assert "positive integer" in capsys.readouterr().err

@@ -24,10 +24,11 @@ parameters, category and labels):
   shipped classifier's label probabilities on each sample and the requested
   label vector, per sampler, beside the same score on the test parts' own
   clouds (the classifier's ceiling);
-* speed: seconds per shape at 200 / 50 / 20 DDIM steps for 1,000 - 25,000
-  points (no correction, median of 3; and 2,048 points with the correction
-  every step), at 1 and 2 torch threads; training seconds per epoch and the epoch where validation
-  stopped improving, from the shipped checkpoint's run history if given.
+* speed (``paramcad.benchmarks.generate_speed``, also a command of its own:
+  ``paramcad benchmark generate-speed``): seconds per shape at 200 / 50 / 20 DDIM steps
+  for 1,000 - 25,000 points (no correction, median of 3; and 2,048 points with the
+  correction every step), at 1 and 2 torch threads; training seconds per epoch and the
+  epoch where validation stopped improving, from the shipped checkpoint's run history if given.
 
 ``paramcad benchmark generate-compare`` (``compare_denoisers``) compares
 checkpoints on the validation split instead: eps-MSE at fixed t and noise,
@@ -52,9 +53,7 @@ import numpy as np
 
 __all__ = ["register", "run_generate_benchmark", "compare_denoisers", "compare_markdown"]
 
-_SPEED_STEPS = (200, 50, 20)
-_SPEED_POINTS = (1000, 2048, 5000, 10000, 25000)
-TRACKED_REFRESH = 10  # plane_refresh of the speed table's tracked-plane row
+from paramcad.benchmarks.generate_speed import TRACKED_REFRESH, measure_speed, speed_markdown  # noqa: F401
 
 
 def _section(out: Path, name: str, fn: Callable[[], Any]) -> Any:
@@ -214,41 +213,6 @@ def _semantic_consistency(parts: list[Any], clouds: dict[str, np.ndarray]) -> di
     return out
 
 
-def _speed(ck: Any, threads: tuple[int, ...] = (1, 2), repeats: int = 3) -> dict[str, Any]:
-    """Seconds per shape (median of ``repeats``) for every step count x resolution, at 1 and 2 threads;
-    the every-step correction once per step count (it takes ~10x longer), with g's mirror plane
-    searched at every step and tracked (``plane_refresh=TRACKED_REFRESH``)."""
-    import torch
-
-    from paramcad.generate.generator import generate
-
-    req = {"category": "electronics", "length": 180.0}
-    rows = []
-    before = torch.get_num_threads()
-    try:
-        for th in threads:
-            torch.set_num_threads(th)
-            generate(req, n=1, steps=20, correction=False, checkpoint=ck.path)  # warm-up
-            for steps in _SPEED_STEPS:
-                for pts in _SPEED_POINTS:
-                    ts = []
-                    for _ in range(repeats):
-                        t = time.perf_counter()
-                        generate(req, n=1, points=pts, steps=steps, correction=False, checkpoint=ck.path)
-                        ts.append(time.perf_counter() - t)
-                    rows.append({"steps": steps, "points": pts, "correction": False, "threads": th,
-                                 "seconds": float(np.median(ts)), "all": ts})
-                for refresh in (None, TRACKED_REFRESH):  # g's mirror plane searched every step / tracked
-                    t = time.perf_counter()
-                    generate(req, n=1, points=2048, steps=steps, correction=True, checkpoint=ck.path,
-                             plane_refresh=refresh)
-                    rows.append({"steps": steps, "points": 2048, "correction": True, "threads": th,
-                                 "plane_refresh": refresh, "seconds": time.perf_counter() - t})
-    finally:
-        torch.set_num_threads(before)
-    return {"rows": rows, "threads": list(threads), "repeats": repeats}
-
-
 def _training(run: Path | None, ck: Any) -> dict[str, Any]:
     meta = ck.metadata
     out: dict[str, Any] = {"steps": meta.get("steps"), "train_parts": meta.get("train_parts"),
@@ -324,7 +288,7 @@ def run_generate_benchmark(data: str, out: str | Path, per_category: int = 10, s
     res["distribution"] = _section(out, "distribution", lambda: _distribution(parts, clouds["corrected"]))
     res["semantic_consistency"] = _section(out, "semantic_consistency",
                                            lambda: _semantic_consistency(parts, clouds))
-    res["speed"] = _section(out, "speed", lambda: _speed(ck))
+    res["speed"] = _section(out, "speed", lambda: measure_speed(ck))
     res["training"] = _section(out, "training", lambda: _training(None if run is None else Path(run), ck))
     write_json_atomic(out / "results.json", res)
     write_text_atomic(out / "tables.md", tables_markdown(res))
@@ -368,19 +332,7 @@ def tables_markdown(res: dict[str, Any]) -> str:
         lines += ["", "Semantic consistency: cosine(classifier probabilities, requested labels), mean ± std", "",
                   "| samples | consistency |", "|---|---|"]
         lines += [f"| {m} | {v['mean']:.3f} ± {v['std']:.3f} |" for m, v in sc.items()]
-    lines += ["", f"Seconds per shape (median of {res['speed'].get('repeats', 1)}; correction: one run)", "",
-              "| threads | steps | correction | " + " | ".join(f"{p:,} pts" for p in _SPEED_POINTS) + " |",
-              "|---|---|---|" + "---|" * len(_SPEED_POINTS)]
-    sp = res["speed"]["rows"]
-    for th in res["speed"].get("threads", [1]):
-        for steps in _SPEED_STEPS:
-            for corr, refresh, label in ((False, None, "off"), (True, None, "every step"),
-                                         (True, TRACKED_REFRESH, f"every step, plane tracked ({TRACKED_REFRESH})")):
-                cells = [next((f"{r['seconds']:.2f}" for r in sp if r["steps"] == steps and r["points"] == p
-                               and r["correction"] == corr and r.get("plane_refresh") == refresh
-                               and r.get("threads", 1) == th), "–")
-                         for p in _SPEED_POINTS]
-                lines.append(f"| {th} | {steps} | {label} | " + " | ".join(cells) + " |")
+    lines += [""] + speed_markdown(res["speed"])
     tr = res["training"]
     lines += ["", "Training: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
                                            for k, v in tr.items() if not isinstance(v, dict))]
