@@ -51,9 +51,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["register", "run_generate_benchmark", "compare_denoisers", "compare_markdown"]
-
 from paramcad.benchmarks.generate_speed import TRACKED_REFRESH, measure_speed, speed_markdown  # noqa: F401
+
+__all__ = ["register", "run_generate_benchmark", "compare_denoisers", "compare_markdown"]
 
 
 def _section(out: Path, name: str, fn: Callable[[], Any]) -> Any:
