@@ -442,6 +442,10 @@ def test_summary_shares_and_table():
     assert "| 5000 | 0.200 / 0.300 |" in table and "| 4.0 / 0.0 / 1.0 |" in table
     assert rows[("a", 2048)]["step_healed"] == 0 and rows[("all", 25000)]["step_healed"] == 1
     assert "| a | 25000 | 1 | 100% | 100% (1 healed) | 100% |" in table  # a solid OCCT's reader healed
+    # a mesh the checks rejected is counted by its first failed check
+    rows = summarise([_rec("a", 2048, stage_failed="mesh", mesh_failed_checks=["support", "coverage"]),
+                      _rec("a", 2048, stage_failed="mesh")])
+    assert rows[0]["failures"] == "mesh 1, mesh (support) 1"
 
 
 def test_mesh_only_case_measures_both_directions_and_stops(tmp_path):
@@ -451,6 +455,7 @@ def test_mesh_only_case_measures_both_directions_and_stops(tmp_path):
     assert rec["mesh_only"] and rec["watertight"] and rec.get("n_patches") is None
     assert 0 < rec["mesh_to_truth"]["mean"] < 1.0 and 0 < rec["truth_to_mesh"]["mean"] < 1.0
     assert rec["mesh_faces"] > 0 and "brep" not in rec["seconds"] and not (tmp_path / "step").exists()
+    assert rec["mesh_failed_checks"] == [] and rec["mesh_support_far_share"] < 0.01  # the area is on the points
     assert rec["true_genus"] == 3 and rec["mesh_genus_poisson"] >= rec["mesh_genus"]  # its three holes
     kept = np.load(tmp_path / "meshes" / "mounting_bracket-4000-2048-mesh.npz")  # the mesh, to rerun the B-Rep
     assert kept["faces"].shape == (rec["mesh_faces"], 3) and kept["vertices"].shape[1] == 3
@@ -479,6 +484,28 @@ def test_a_kept_mesh_replaces_the_mesh_stage_and_is_checked(tmp_path):
     # no kept mesh for the case: the mesh stage runs
     other = run_case("mounting_bracket", 4000, 2048, tmp_path / "c", mesh_only=True, meshes=tmp_path / "none")
     assert other["mesh_from"] is None and other["watertight"]
+
+
+def test_a_rejected_mesh_keeps_its_figures_and_names_the_check(tmp_path, monkeypatch):
+    """The mesh stage's checks, made strict (support: at most 1 % of the area beyond half a
+    point spacing, which no mesh of random points meets), reject a real reconstruction: the
+    case records the failed check, its share and the mesh's distances, and stops before the B-Rep."""
+    from dataclasses import replace
+
+    import paramcad.reconstruct as rc
+    from paramcad.benchmarks.reconstruct import run_case
+
+    real = rc.reconstruct_mesh
+
+    def strict(points, config, **kw):
+        return real(points, replace(config, checks=replace(config.checks, support_ratio=0.5, support_share=0.01)), **kw)
+
+    monkeypatch.setattr(rc, "reconstruct_mesh", strict)
+    rec = run_case("mounting_bracket", 4000, 2048, tmp_path)
+    assert rec["stage_failed"] == "mesh" and rec["mesh_failed_checks"] == ["support"] and not rec["watertight"]
+    assert rec["mesh_support_far_share"] > 0.01 and "check 'support' failed" in rec["error"]
+    assert 0 < rec["mesh_to_truth"]["mean"] < 1.0 and rec.get("n_patches") is None and "brep" not in rec["seconds"]
+    assert (tmp_path / "meshes" / "mounting_bracket-4000-2048.npz").exists()
 
 
 def _sleeper(args, path):

@@ -262,7 +262,7 @@ def test_fidelity_flags_a_surface_away_from_the_points():
     rep = mesh_report(s.vertices, s.faces, points=pts)
     assert "fidelity" not in rep["failed"] and rep["fidelity"]["max_ratio"] < 5
     upper = pts[pts[:, 2] > 0]  # the points only cover half of the mesh
-    rep = mesh_report(s.vertices, s.faces, points=upper)
+    rep = mesh_report(s.vertices, s.faces, points=upper, support_share=None)
     assert rep["failed"] == ["fidelity"] and rep["fidelity"]["far_share"] > 0.3
     with pytest.raises(GeometryError, match="^probe: check 'fidelity'.*input point"):
         raise_if_failed(rep, "probe")
@@ -287,6 +287,46 @@ def test_coverage_flags_points_the_surface_misses():
         raise_if_failed({**rep, "failed": ["coverage"]}, "probe")
     rep = mesh_report(v, cap.faces, points=pts, self_intersection=False, coverage_share=None)
     assert "coverage" not in rep["failed"] and rep["coverage"]["far_share"] > 0.5
+
+
+def test_support_flags_a_sheet_that_fidelity_cannot_see():
+    """A sphere's points (r = 10 mm, spacing ~0.30 mm) and a mesh of that sphere plus a second,
+    inner one at r = 8.5 mm (a sheet ~5 spacings inside: within fidelity's 6). The inner sphere
+    is 8.5^2 / (10^2 + 8.5^2) of the area, and all of it lies beyond 3 spacings, so support's share is that
+    (up to the sampling of 20,000 probes and the gaps of random points); fidelity passes. An inner sphere at r = 9.7 mm (about
+    a spacing in) is not seen: support says nothing about surface nearer the points than that."""
+    pts, _, _ = A.sphere(3000, radius=10.0)
+    outer = trimesh.creation.icosphere(4, radius=10.0)
+    rep = mesh_report(outer.vertices, outer.faces, points=pts, self_intersection=False)
+    # random points leave gaps: a disc of 3 median spacings holds ~6.2 points on average, so
+    # ~e^-6.2 = 0.2 % of the area of a perfect mesh lies beyond 3 spacings
+    assert rep["failed"] == [] and rep["support"]["far_share"] < 0.01
+
+    def with_cavity(r_in):
+        inner = trimesh.creation.icosphere(4, radius=r_in)
+        return (np.vstack([outer.vertices, inner.vertices]),
+                np.vstack([outer.faces, inner.faces[:, ::-1] + len(outer.vertices)]))  # inward: a cavity
+
+    for r_in, share in ((8.5, 8.5**2 / (10**2 + 8.5**2)), (9.7, 0.0)):
+        rep = mesh_report(*with_cavity(r_in), points=pts, self_intersection=False)
+        assert rep["support"]["far_share"] == pytest.approx(share, abs=0.015)
+        assert "fidelity" not in rep["failed"] and ("support" in rep["failed"]) == (share > 0)
+    rep = mesh_report(*with_cavity(8.5), points=pts, self_intersection=False)
+    with pytest.raises(GeometryError, match="^probe: check 'support'.*area.*does not support"):
+        raise_if_failed(rep, "probe")
+    rep = mesh_report(*with_cavity(8.5), points=pts, self_intersection=False, support_share=None)
+    assert rep["failed"] == [] and rep["support"]["far_share"] > 0.3
+
+
+def test_check_config_names_a_bad_bound():
+    from paramcad.errors import SpecError
+    from paramcad.reconstruct import CheckConfig
+
+    with pytest.raises(SpecError, match="support_share = 1.5"):
+        CheckConfig(support_share=1.5)
+    with pytest.raises(SpecError, match="support_ratio = 0"):
+        CheckConfig(support_ratio=0)
+    assert CheckConfig(support_share=None).support_share is None
 
 
 def test_self_intersection_check_skipped_above_limit():

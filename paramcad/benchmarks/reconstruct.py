@@ -13,7 +13,9 @@ Per case: the share of estimated normals on the true side, the genus (handles)
 of the Poisson mesh, of the final mesh (after small handles are cut) and of the
 true part, the mesh's face count and its distances to the
 true surface both ways (mesh -> truth: how far the mesh strays; truth -> mesh:
-what it misses, e.g. a torn thin wall), watertight (the reconstruct stage's checks all pass), valid closed
+what it misses, e.g. a torn thin wall), watertight (the reconstruct stage's checks all pass; a mesh
+that fails one keeps these figures and the names of the failed checks, and the case stops there), the
+coverage and support shares of those checks, valid closed
 solid (BRepCheck valid, one solid, closed, no free edges; "n healed": of those, the
 solids invalid in memory that fit_brep returned as OCCT's STEP reader healed them), Hausdorff(B-Rep,
 mesh) <= 0.05 mm, patch counts, the one-sided distance from the B-Rep to the
@@ -171,6 +173,7 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
     from paramcad.io.step import read_step, step_uncertainty, write_step
     from paramcad.metrics import sampling_floor_mesh
     from paramcad.reconstruct import reconstruct_mesh
+    from paramcad.reconstruct.checks import raise_if_failed
     from paramcad.benchmarks.provenance import run_info
     from paramcad.sampling import sample_surface, tessellate
 
@@ -201,16 +204,23 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
         if rec["mesh_from"] is not None:
             mesh = _kept_mesh(kept)
         else:
-            from paramcad.reconstruct import DensifyConfig, ReconstructConfig
+            from paramcad.reconstruct import CheckConfig, DensifyConfig, ReconstructConfig
 
-            config = ReconstructConfig(densify=DensifyConfig(enabled=densify))
+            # failed checks are recorded, not raised, so that a rejected mesh keeps its figures
+            config = ReconstructConfig(densify=DensifyConfig(enabled=densify),
+                                       checks=CheckConfig(raise_on_failure=False))
             mesh = reconstruct_mesh(pts, config, normals=nrm if given_normals else None)
     except (GeometryError, PointCloudError) as exc:
         sec["mesh"] = time.perf_counter() - t
         rec.update(stage_failed="mesh", error=str(exc)[:300])
         return rec
     sec["mesh"] = time.perf_counter() - t
-    rec["watertight"] = not mesh.report["checks"]["failed"]
+    checks = mesh.report["checks"]
+    rec["watertight"] = not checks["failed"]
+    rec["mesh_failed_checks"] = list(checks["failed"])
+    for name in ("coverage", "support"):  # shares of the points off the mesh / of the mesh off the points
+        if name in checks:
+            rec[f"mesh_{name}_far_share"] = float(checks[name]["far_share"])
     rec["mesh_faces"] = int(len(mesh.faces))
     rec["mesh_genus"] = (2 - int(mesh.report["checks"]["euler"])) / 2  # one component: handles
     handles = mesh.report.get("handles")
@@ -225,6 +235,12 @@ def run_case(family: str, seed: int, n_points: int, out_dir: str | Path, given_n
 
     with atomic_path(Path(out_dir) / "meshes" / f"{family}-{seed:04d}-{n_points}{'-mesh' if mesh_only else ''}.npz") as tmp:
         np.savez_compressed(tmp, vertices=mesh.vertices, faces=mesh.faces)
+    if checks["failed"]:  # the error the mesh stage raises by default
+        try:
+            raise_if_failed(checks, "reconstructed mesh")
+        except GeometryError as exc:
+            rec.update(stage_failed="mesh", error=str(exc)[:300])
+        return rec
     if mesh_only:
         return rec
     if partial is not None:
@@ -429,8 +445,9 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
         done = [r for r in recs if r.get("n_patches") is not None]
         fails: dict[str, int] = {}
         for r in recs:
-            if r.get("stage_failed"):
-                fails[r["stage_failed"]] = fails.get(r["stage_failed"], 0) + 1
+            if r.get("stage_failed"):  # a mesh the checks rejected: by its first failed check
+                key = r["stage_failed"] + (f" ({r['mesh_failed_checks'][0]})" if r.get("mesh_failed_checks") else "")
+                fails[key] = fails.get(key, 0) + 1
         total = [sum(v for k, v in r.get("seconds", {}).items() if k in ("mesh", "brep")) for r in done]
         rows.append({
             "family": fam, "points": n, "parts": len(recs),

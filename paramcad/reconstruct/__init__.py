@@ -14,7 +14,8 @@ Pipeline of paper section II.D, one module per sub-stage::
     optimise.py   Formulas 12-15 by gradient descent in torch (when targets given)
     subdivide.py  Loop subdivision where faces bend more than the B-Rep tolerance allows (ours)
     checks.py     watertight + manifold (trimesh process=False, manifold3d),
-                  outward, no self-intersections, near the input points
+                  outward, no self-intersections, near the input points and covering
+                  them, no area the points do not support
 
 Settings are the frozen dataclasses of :mod:`paramcad.reconstruct.config`
 (paper defaults in one place). ``import paramcad.reconstruct`` loads neither
@@ -280,7 +281,8 @@ def reconstruct_mesh(
     cc = config.checks
     rep = mesh_report(v, f, cc.self_intersection, cc.max_faces_self_intersection,
                       points=pts, fidelity_ratio=cc.fidelity_ratio,
-                      fidelity_share=cc.fidelity_share, coverage_share=cc.coverage_share)
+                      fidelity_share=cc.fidelity_share, coverage_share=cc.coverage_share,
+                      support_ratio=cc.support_ratio, support_share=cc.support_share)
     seconds["checks"] = time.perf_counter() - t
     report["checks"] = rep
     report["n_vertices"] = int(v.shape[0])

@@ -37,6 +37,20 @@ without raising. Checks, in order:
                      of its points beyond 6 spacings (up to 36), while six other
                      families' meshes of the same run left none (at most 4.4)
                      and meshes of three generated clouds 0.2-0.9 %.
+``support``          only with ``points``: at most ``support_share`` (4 %) of the
+                     mesh's area (20,000 samples uniform by area, fixed seed)
+                     lies farther than ``support_ratio`` (3) spacings from every
+                     point. Fidelity counts vertices beyond 6 spacings; the sheets
+                     Poisson adds along walls thinner than the spacing (from
+                     wrong normal signs) lie nearer, mostly within 2 spacings,
+                     while 6 spacings are ~20 mm at 2,048 points. Random points
+                     leave gaps: on a perfect mesh ~0.2 % of the area lies beyond
+                     3 spacings. Measured on the 70 parts of the 2,048-point
+                     evaluation set (docs/reconstruct.md, "Checks"): 60 meshes
+                     had at most 3.2 % of their area beyond 3 spacings (56 under
+                     1 %; 0.29-1.56 mm mean from the true surface, median 0.59);
+                     the ten with sheets had 5.3-14.6 % (1.23-3.88 mm mean,
+                     median 2.80), and every other check passed on them.
 """
 
 from __future__ import annotations
@@ -53,6 +67,7 @@ __all__ = [
     "raise_if_failed",
     "fidelity",
     "coverage",
+    "support",
     "self_intersecting_pairs",
     "signed_volume",
 ]
@@ -205,6 +220,29 @@ def coverage(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, ratio:
     return {"spacing": spacing, "max_ratio": float(d.max()), "far_share": float((d > ratio).mean())}
 
 
+def support(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, ratio: float = 3.0,
+            samples: int = 20_000) -> dict:
+    """Share of the mesh's area farther than ``ratio`` point spacings from every input point.
+
+    vertices : (V, 3) float, mm; faces : (F, 3) int; points : (n, 3) float, mm (n >= 2).
+    The area is sampled at ``samples`` points uniform by area (``numpy`` seed 0, so the
+    figure is a function of the mesh). Returns ``spacing`` (median nearest-neighbour
+    distance of the points, mm), ``max_ratio`` (largest sample distance / spacing) and
+    ``far_share`` (share of the area beyond ``ratio`` spacings).
+    """
+    from scipy.spatial import cKDTree
+
+    from paramcad.sampling import sample_surface
+
+    pts = np.asarray(points, dtype=np.float64)
+    tree = cKDTree(pts)
+    spacing = _spacing(tree, pts)
+    probe, _, _ = sample_surface(np.asarray(vertices, dtype=np.float64), np.asarray(faces), samples,
+                                 np.random.default_rng(0))
+    d = tree.query(probe)[0] / max(spacing, 1e-300)
+    return {"spacing": spacing, "max_ratio": float(d.max()), "far_share": float((d > ratio).mean())}
+
+
 def _manifold3d_status(v: np.ndarray, f: np.ndarray) -> str:
     import manifold3d
 
@@ -231,14 +269,17 @@ def mesh_report(
     fidelity_ratio: float = 6.0,
     fidelity_share: float = 0.01,
     coverage_share: float | None = 0.05,
+    support_ratio: float = 3.0,
+    support_share: float | None = 0.04,
 ) -> dict:
     """All checks of the module docstring as a dict (never raises for a bad mesh).
 
     Keys: ``shape_ok``, ``n_vertices``, ``n_faces``, ``watertight``, ``winding``,
     ``manifold3d`` (status name, ``"NoError"`` when accepted), ``volume`` (mm^3),
     ``euler``, ``degenerate_faces``, ``self_intersections`` (count, or None when
-    skipped), ``fidelity`` and ``coverage`` (see :func:`fidelity`, :func:`coverage`, only
-    with ``points``; ``coverage_share`` None: reported, never failed),
+    skipped), ``fidelity``, ``coverage`` and ``support`` (see :func:`fidelity`, :func:`coverage`,
+    :func:`support`, only with ``points``; ``coverage_share`` / ``support_share`` None:
+    reported, never failed),
     ``failed`` (names of failed checks, in order).
     """
     import trimesh
@@ -281,6 +322,10 @@ def mesh_report(
         rep["coverage"]["ratio"] = fidelity_ratio
         if coverage_share is not None:
             checks.append(("coverage", rep["coverage"]["far_share"] <= coverage_share))
+        rep["support"] = support(v, f, points, support_ratio)
+        rep["support"]["ratio"] = support_ratio
+        if support_share is not None:
+            checks.append(("support", rep["support"]["far_share"] <= support_share))
     for name, ok in checks:
         if not ok:
             rep["failed"].append(name)
@@ -299,6 +344,9 @@ _MESSAGES = {
                 "not where the points are",
     "coverage": "{coverage[far_share]:.1%} of the input points lie more than {coverage[ratio]:g} point "
                 "spacings ({coverage[spacing]:.3g} mm) from the mesh: the surface misses part of the cloud",
+    "support": "{support[far_share]:.1%} of the mesh's area lies more than {support[ratio]:g} point spacings "
+               "({support[spacing]:.3g} mm) from every input point: surface the cloud does not support "
+               "(sheets; on walls thinner than the spacing, from wrong normal signs)",
 }
 
 

@@ -204,7 +204,22 @@ class CheckConfig:
     fidelity_share: float = 0.01                # ours: fail when more vertices than this are far
     coverage_share: float | None = 0.05         # ours: fail when more input points than this are far from
                                                 # the mesh (None: report only)
+    support_ratio: float = 3.0                  # ours: mesh area this many point spacings from every point
+    support_share: float | None = 0.04          # ours: fail when more of the area than this is that far
+                                                # (None: report only); docs/reconstruct.md, "Checks"
     raise_on_failure: bool = True               # False: record failures in the report only
+
+    def __post_init__(self) -> None:
+        from paramcad.errors import SpecError
+
+        shares = {"fidelity_share": self.fidelity_share, "coverage_share": self.coverage_share,
+                  "support_share": self.support_share}
+        bad = [f"{k} = {x!r}" for k, x in shares.items() if x is not None and not 0 <= x <= 1]
+        bad += [f"{k} = {x!r}" for k, x in (("fidelity_ratio", self.fidelity_ratio),
+                                             ("support_ratio", self.support_ratio)) if not x > 0]
+        if bad:
+            raise SpecError(f"CheckConfig: shares must lie in [0, 1] and ratios be > 0 (point spacings), "
+                            f"got {', '.join(bad)}")
 
 
 @dataclass(frozen=True)
