@@ -68,3 +68,24 @@ def test_the_cli_prints_the_combined_table(tmp_path, capsys):
     assert main(["benchmark", "reconstruct-combine", str(tmp_path / "run"), "--out", str(tmp_path / "out")]) == 0
     assert "| knob | 2048 | 1 | 100% |" in capsys.readouterr().out
     assert (tmp_path / "out" / "combined.md").is_file()
+
+
+def test_a_mesh_stage_case_that_rejects_the_mesh_wins_and_one_that_passes_does_not(tmp_path):
+    """A later ``--mesh-only`` run whose mesh stage rejects a part's mesh (a check added since)
+    stands for the part; one whose mesh passes has no B-Rep and leaves the full record; in one
+    folder the full record wins."""
+    old, new = tmp_path / "s1", tmp_path / "s2"
+    for seed in (4000, 4001, 4002):
+        _write(old, f"dome-{seed}-2048.json", family="dome", points=2048, seed=seed, **OK)
+    _write(new, "dome-4000-2048-mesh.json", family="dome", points=2048, seed=4000, watertight=False,
+           stage_failed="mesh", mesh_failed_checks=["support"], seconds={"mesh": 20.0})
+    _write(new, "dome-4001-2048-mesh.json", family="dome", points=2048, seed=4001, watertight=True,
+           mesh_only=True, seconds={"mesh": 20.0})
+    _write(old, "dome-4002-2048-mesh.json", family="dome", points=2048, seed=4002, watertight=False,
+           stage_failed="mesh", seconds={"mesh": 20.0})
+    recs = {r["seed"]: r for r in combine_records([old, new])}
+    assert recs[4000]["source"] == str(new) and recs[4000]["stage_failed"] == "mesh"
+    assert recs[4001]["source"] == str(old) and recs[4001]["hausdorff_ok"]
+    assert recs[4002]["source"] == str(old) and recs[4002]["hausdorff_ok"]
+    out = combine_report(tmp_path / "out", [old, new])
+    assert "mesh (support) 1" in out["markdown"] and [m["seed"] for m in out["misses"]] == [4000]

@@ -244,17 +244,45 @@ def test_a_torn_thin_wall_is_meshed_again_with_stronger_screening(monkeypatch):
     assert m.report["retry"]["kept"] == "retry" and m.report["retry"]["point_weight"] == 1.0
     assert "coverage" in m.report["retry"]["first"]["failed"] and m.report["retry"]["first"]["coverage_far_share"] > 0.05
     assert not m.report["checks"]["failed"]
-    # without the retry (the default) the tear is a clear error naming the check
+    # the default retry is the finer octree alone, and it tears here too (this stand-in tears at
+    # the paper's weight whatever the octree): the first mesh stays, and so does the error
     calls.clear()
     with pytest.raises(GeometryError, match="coverage"):
         reconstruct_mesh(pts)
-    assert calls == [0.001]
-    # the finer-octree retry alone tears here too (this stand-in tears at the paper's weight
-    # whatever the octree): the first mesh stays, and so does the error
+    assert calls == [0.001, 0.001]
+    # without any retry the tear is the error at once
     calls.clear()
     with pytest.raises(GeometryError, match="coverage"):
-        reconstruct_mesh(pts, ReconstructConfig(poisson=PoissonConfig(retry_samples_per_node=1.0)))
-    assert calls == [0.001, 0.001]
+        reconstruct_mesh(pts, ReconstructConfig(poisson=PoissonConfig(retry_samples_per_node=None)))
+    assert calls == [0.001]
+
+
+def test_a_retry_with_a_sheet_fails_support_and_the_first_error_stands(monkeypatch):
+    """The default finer-octree retry closes the tear but adds a sheet (a second sphere 4 mm
+    inside, ~4 point spacings: fidelity passes it, support does not): the retry is not kept."""
+    import trimesh
+
+    import paramcad.reconstruct as rc
+    from paramcad.reconstruct import CheckConfig, ReconstructConfig, reconstruct_mesh
+
+    def fake(points, normals, depth=12, point_weight=0.001, samples_per_node=1.5):
+        s = trimesh.creation.icosphere(subdivisions=4, radius=30.0)
+        v, f = np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)
+        if samples_per_node == 1.5:  # torn at the default octree
+            v[:, 2] = np.minimum(v[:, 2], 18.0)
+            return v, f
+        inner = trimesh.creation.icosphere(subdivisions=4, radius=26.0)  # the retry's sheet (a cavity)
+        return np.vstack([v, inner.vertices]), np.vstack([f, inner.faces[:, ::-1] + len(v)])
+
+    monkeypatch.setattr(rc, "screened_poisson", fake)
+    monkeypatch.setattr(rc, "largest_component", lambda v, f: (v, f, {"components": 1}))
+    cfg = ReconstructConfig(checks=CheckConfig(raise_on_failure=False))
+    m = reconstruct_mesh(_sphere_cloud(), cfg)
+    r = m.report["retry"]
+    assert r["kept"] == "first" and r["failed"] == ["support"] and r["samples_per_node"] == 1.0
+    assert "coverage" in m.report["checks"]["failed"]  # the first (torn) mesh's failures stand
+    with pytest.raises(GeometryError, match="coverage"):
+        reconstruct_mesh(_sphere_cloud())
 
 
 def test_a_retry_that_fails_too_keeps_the_first_mesh_and_says_so(monkeypatch):
@@ -273,7 +301,7 @@ def test_a_retry_that_fails_too_keeps_the_first_mesh_and_says_so(monkeypatch):
 
 
 def test_a_torn_thin_wall_is_meshed_again_on_a_finer_octree(monkeypatch):
-    """retry_samples_per_node: the retry runs at that samples-per-node (the weight unchanged)."""
+    """retry_samples_per_node (1.0 by default): the retry runs at that samples-per-node (the weight unchanged)."""
     import trimesh
 
     import paramcad.reconstruct as rc
@@ -291,7 +319,7 @@ def test_a_torn_thin_wall_is_meshed_again_on_a_finer_octree(monkeypatch):
         return v, f
 
     monkeypatch.setattr(rc, "screened_poisson", fake)
-    m = reconstruct_mesh(_sphere_cloud(), ReconstructConfig(poisson=PoissonConfig(retry_samples_per_node=1.0)))
+    m = reconstruct_mesh(_sphere_cloud())  # the default retry
     assert calls == [(0.001, 1.5), (0.001, 1.0)]
     r = m.report["retry"]
     assert r["kept"] == "retry" and r["samples_per_node"] == 1.0 and "point_weight" not in r

@@ -2,11 +2,17 @@
 
 The reconstruct benchmark is run in pieces (a few families or seeds at a time, one size, a
 rerun of the parts that missed after a change), each into its own folder. This command reads
-the plain cases (``cases/FAMILY-SEED-POINTS.json``; not the ``-given``, ``-nodensify`` or
-``-mesh`` variants) of the folders in the order given, the **later folder winning** for the same
+the plain cases (``cases/FAMILY-SEED-POINTS.json``; not the ``-given`` or ``-nodensify``
+variants) of the folders in the order given, the **later folder winning** for the same
 (family, seed, points), and writes the summary table of :func:`reconstruct.summarise` over the
 combined set, the list of parts that miss a target and which folder each case came from.
 No case is run.
+
+A mesh-stage case (``--mesh-only``, ``-mesh`` suffix) counts only where the mesh stage rejected
+its mesh (``stage_failed == "mesh"``): a full run would have stopped at the same place, so
+it wins over an earlier folder's full record of the part (e.g. one whose B-Rep was fitted to a
+mesh that a check added since rejects). A passing mesh-stage case has no B-Rep figures and wins
+nothing; in one folder a full record wins over a mesh-stage one.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from paramcad.errors import FileFormatError
 
 __all__ = ["run_folders", "combine_records", "misses", "misses_markdown", "combine_report", "register"]
 
-CASE_NAME = re.compile(r"^(?P<family>[a-z_]+)-(?P<seed>\d{4})-(?P<points>\d+)\.json$")
+CASE_NAME = re.compile(r"^(?P<family>[a-z_]+)-(?P<seed>\d{4})-(?P<points>\d+)(?P<mesh>-mesh)?\.json$")
 
 
 def run_folders(folders: Sequence[str | Path]) -> tuple[list[Path], list[Path]]:
@@ -37,7 +43,7 @@ def run_folders(folders: Sequence[str | Path]) -> tuple[list[Path], list[Path]]:
 def combine_records(folders: Sequence[str | Path]) -> list[dict[str, Any]]:
     """Records of the plain cases under ``folders`` (results folders with ``cases/``; others are
     skipped, see :func:`run_folders`), one per (family, seed, points): the one of the last folder
-    that has it. Each record gets ``source`` (its folder). Raises FileFormatError naming the file
+    that has it, counting mesh-stage cases only where the mesh stage failed (module docstring). Each record gets ``source`` (its folder). Raises FileFormatError naming the file
     for a case file that is not a record."""
     latest: dict[tuple[str, int, int], dict[str, Any]] = {}
     for folder in run_folders(folders)[0]:
@@ -53,6 +59,8 @@ def combine_records(folders: Sequence[str | Path]) -> list[dict[str, Any]]:
             if not isinstance(rec, dict) or "family" not in rec or "points" not in rec:
                 raise FileFormatError(f"{path}: a case record needs 'family' and 'points'")
             key = (m["family"], int(m["seed"]), int(m["points"]))
+            if m["mesh"] and rec.get("stage_failed") != "mesh":
+                continue  # a mesh-stage case that passed: no B-Rep figures to stand for the part
             latest[key] = {**rec, "seed": int(rec.get("seed", key[1])), "source": str(folder)}
     return [latest[k] for k in sorted(latest, key=lambda k: (k[2], k[0], k[1]))]
 

@@ -103,9 +103,10 @@ class PoissonConfig:
     # (its steps before Poisson are deterministic and cheap, so they repeat) with this screening weight
     # and keeps the retry if it passes every check. Off: the retries measured passed the checks with
     # spurious surface or handles (docs/reconstruct.md, "Checks")
-    retry_samples_per_node: float | None = None  # ours, opt-in (1.0 tried): the same retry at this
-    # samples-per-node (with the weight above where that is set too): a finer octree. Off: on a hub cap the
-    # retry passed every check with sheets the part lacks (docs/reconstruct.md, "Checks")
+    retry_samples_per_node: float | None = 1.0  # ours: the same retry at this samples-per-node (with the
+    # weight above where that is set too): a finer octree. On since the support check (session 29): a retry
+    # with sheets the part lacks, which passed every check before, now fails it and the first mesh's error
+    # stands (docs/reconstruct.md, "Checks"); None: off
 
 
 @dataclass(frozen=True)
