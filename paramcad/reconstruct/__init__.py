@@ -293,7 +293,7 @@ def reconstruct_mesh(
     if "coverage" in rep["failed"] and redo:
         # Poisson tore a thin wall (a 2,048-point hub cap: 5.8 % of the points > 6 spacings from the
         # mesh at the paper's weight 0.001, 0.6 % at 1): once more with stronger screening or a finer
-        # octree (opt-in)
+        # octree (the finer octree by default, docs/reconstruct.md "Checks")
         retry = replace(config, poisson=replace(pc, **redo, retry_point_weight=None, retry_samples_per_node=None),
                         checks=replace(cc, raise_on_failure=False))
         second = reconstruct_mesh(points, retry, normals=normals, targets=targets)

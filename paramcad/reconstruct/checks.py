@@ -346,7 +346,8 @@ _MESSAGES = {
                 "spacings ({coverage[spacing]:.3g} mm) from the mesh: the surface misses part of the cloud",
     "support": "{support[far_share]:.1%} of the mesh's area lies more than {support[ratio]:g} point spacings "
                "({support[spacing]:.3g} mm) from every input point: surface the cloud does not support "
-               "(sheets; on walls thinner than the spacing, from wrong normal signs)",
+               "(sheets; on walls thinner than the spacing, from wrong normal signs: denser points or outward "
+               "normals given with the points mend it; CheckConfig(support_share=None) keeps the mesh)",
 }
 
 
