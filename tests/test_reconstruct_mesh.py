@@ -318,6 +318,16 @@ def test_support_flags_a_sheet_that_fidelity_cannot_see():
     assert rep["failed"] == [] and rep["support"]["far_share"] > 0.3
 
 
+def test_support_of_a_mesh_without_area_is_measured_at_its_vertices():
+    """mesh_report never raises for a bad mesh: four faces collapsed onto one point far from the
+    cloud fail support (every probe is far), not the report."""
+    pts, _, _ = A.sphere(500, radius=10.0)
+    v = np.full((4, 3), 50.0)
+    f = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]])
+    rep = mesh_report(v, f, points=pts, self_intersection=False)
+    assert rep["support"]["far_share"] == 1.0 and "support" in rep["failed"]
+
+
 def test_check_config_names_a_bad_bound():
     from paramcad.errors import SpecError
     from paramcad.reconstruct import CheckConfig

@@ -43,8 +43,9 @@ def run_folders(folders: Sequence[str | Path]) -> tuple[list[Path], list[Path]]:
 def combine_records(folders: Sequence[str | Path]) -> list[dict[str, Any]]:
     """Records of the plain cases under ``folders`` (results folders with ``cases/``; others are
     skipped, see :func:`run_folders`), one per (family, seed, points): the one of the last folder
-    that has it, counting mesh-stage cases only where the mesh stage failed (module docstring). Each record gets ``source`` (its folder). Raises FileFormatError naming the file
-    for a case file that is not a record."""
+    that has it, counting mesh-stage cases only where the mesh stage failed (module docstring).
+    Each record gets ``source`` (its folder). Raises FileFormatError naming the file for a case
+    file that is not a record."""
     latest: dict[tuple[str, int, int], dict[str, Any]] = {}
     for folder in run_folders(folders)[0]:
         cases = folder / "cases"

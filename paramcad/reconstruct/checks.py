@@ -226,7 +226,7 @@ def support(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, ratio: 
 
     vertices : (V, 3) float, mm; faces : (F, 3) int; points : (n, 3) float, mm (n >= 2).
     The area is sampled at ``samples`` points uniform by area (``numpy`` seed 0, so the
-    figure is a function of the mesh). Returns ``spacing`` (median nearest-neighbour
+    figure is a function of the mesh); a mesh without area is probed at its vertices. Returns ``spacing`` (median nearest-neighbour
     distance of the points, mm), ``max_ratio`` (largest sample distance / spacing) and
     ``far_share`` (share of the area beyond ``ratio`` spacings).
     """
@@ -237,8 +237,13 @@ def support(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, ratio: 
     pts = np.asarray(points, dtype=np.float64)
     tree = cKDTree(pts)
     spacing = _spacing(tree, pts)
-    probe, _, _ = sample_surface(np.asarray(vertices, dtype=np.float64), np.asarray(faces), samples,
-                                 np.random.default_rng(0))
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    t = v[f]
+    if np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum() > 0:
+        probe = sample_surface(v, f, samples, np.random.default_rng(0))[0]
+    else:
+        probe = v
     d = tree.query(probe)[0] / max(spacing, 1e-300)
     return {"spacing": spacing, "max_ratio": float(d.max()), "far_share": float((d > ratio).mean())}
 
