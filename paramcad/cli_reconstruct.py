@@ -31,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--name", default=None, help="product name in the STEP file (default: the output's stem)")
     s.add_argument("--normals", action="store_true",
                    help="use the normals stored in the input (PLY nx/ny/nz or NPZ 'normals') instead of PCA")
+    s.add_argument("--no-support-check", action="store_true",
+                   help="report the support check (share of the mesh's area far from every point) but do not "
+                        "fail on it: keep a mesh that may carry sheets the part lacks")
     s.add_argument("--quiet", action="store_true",
                    help="no progress bar and no stage log on stderr (the B-Rep stage alone takes minutes)")
     s.set_defaults(func=_cmd_reconstruct)
@@ -94,7 +97,7 @@ def stage_progress(stages: tuple[str, ...], quiet: bool = False) -> Iterator[Cal
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from paramcad.errors import PointCloudError
     from paramcad.io.atomic import write_json_atomic
-    from paramcad.pipeline import STAGES, reconstruct_part
+    from paramcad.pipeline import STAGES, PipelineConfig, reconstruct_part
 
     points, normals = load_cloud(args.cloud, args.normals)
     if args.normals and normals is None:
@@ -102,7 +105,14 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     out = Path(args.out)
     name = args.name or out.stem
     with stage_progress(STAGES + ("files",), args.quiet) as on_stage:
-        part = reconstruct_part(points, normals, name=name, category=args.category, progress=on_stage)
+        config = PipelineConfig()
+        if args.no_support_check:
+            from dataclasses import replace
+
+            rc = config.reconstruct
+            config = replace(config, reconstruct=replace(rc, checks=replace(rc.checks, support_share=None)))
+        part = reconstruct_part(points, normals, config=config, name=name, category=args.category,
+                                progress=on_stage)
         on_stage("files")
         part.export_step(out)
         if args.stl:

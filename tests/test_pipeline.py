@@ -362,6 +362,9 @@ def test_cli_reconstruct_writes_every_file(tmp_path, monkeypatch, capsys):
     main(["reconstruct", str(tmp_path / "c.ply"), "-o", str(out / "q.step"), "--normals", "--quiet"])
     assert seen["normals"] is not None and np.allclose(seen["normals"][:, 2], 1.0)
     assert capsys.readouterr().err == ""  # --quiet: neither bar nor log
+    assert seen["config"].reconstruct.checks.support_share == 0.04  # the default checks
+    main(["reconstruct", str(tmp_path / "c.ply"), "-o", str(out / "s.step"), "--quiet", "--no-support-check"])
+    assert seen["config"].reconstruct.checks.support_share is None  # reported, not failed
     import logging
 
     from paramcad.cli_reconstruct import _BarLog

@@ -352,7 +352,8 @@ _MESSAGES = {
     "support": "{support[far_share]:.1%} of the mesh's area lies more than {support[ratio]:g} point spacings "
                "({support[spacing]:.3g} mm) from every input point: surface the cloud does not support "
                "(sheets; on walls thinner than the spacing, from wrong normal signs: denser points or outward "
-               "normals given with the points mend it; CheckConfig(support_share=None) keeps the mesh)",
+               "normals given with the points mend it; CheckConfig(support_share=None), or the CLI's "
+               "--no-support-check, keeps the mesh)",
 }
 
 
