@@ -226,9 +226,10 @@ def support(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, ratio: 
 
     vertices : (V, 3) float, mm; faces : (F, 3) int; points : (n, 3) float, mm (n >= 2).
     The area is sampled at ``samples`` points uniform by area (``numpy`` seed 0, so the
-    figure is a function of the mesh); a mesh without area is probed at its vertices. Returns ``spacing`` (median nearest-neighbour
-    distance of the points, mm), ``max_ratio`` (largest sample distance / spacing) and
-    ``far_share`` (share of the area beyond ``ratio`` spacings).
+    figure is a function of the mesh); a mesh without area is probed at its vertices.
+    Returns ``spacing`` (median nearest-neighbour distance of the points, mm), ``max_ratio``
+    (largest sample distance / spacing) and ``far_share`` (share of the area beyond ``ratio``
+    spacings).
     """
     from scipy.spatial import cKDTree
 
